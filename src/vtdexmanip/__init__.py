@@ -1,0 +1,3 @@
+"""vtdexmanip: visual-tactile dexterous manipulation on MuJoCo."""
+
+__version__ = "0.1.0"

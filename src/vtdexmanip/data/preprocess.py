@@ -1,0 +1,628 @@
+"""Turn the released dataset layout into a packed, memory-mappable training format.
+
+:func:`prepare` follows the preprocessing of the original pretraining code
+(facts 6.1): a seeded split by trajectory, frames scaled to height ``size``
+and centre-cropped to ``size x size``, tactile voltages binarised at a
+threshold, and the first/last ``int(trim * n)`` frames of each trajectory
+dropped unless the trajectory has more "on" frames than the trimmed length, in
+which case exactly its on-frames are used.
+
+Instead of one JPEG and two pickles per frame, samples are written as
+uncompressed ``.npy`` shards::
+
+    <dst>/<split>/shard_00000/images.npy    uint8   (N, size, size, 3)   HWC, RGB
+                              tactile.npy   float32 (N, 20)   binary 0/1
+                              voltage.npy   float32 (N, 20)   raw volts
+                              traj.npy      int32   (N,)      row in index.json "trajectories"
+                              frame.npy     int32   (N,)      frame idx from the file name
+                              class_id.npy  int32   (N,)
+                              shard.json    fingerprint, count and exact file sizes
+    <dst>/<split>/index.json                shard list, counts, trajectories, config
+    <dst>/splits.json                       vids per split and the config (written last)
+
+Crash safety: a shard is assembled in a hidden temporary folder and renamed
+into place only when complete; ``index.json`` is written (atomically) after
+all of its shards, and removed first whenever a run is going to change
+shards, so a reader never sees an index that points at half-written data.
+Re-running with the same sources and settings skips every finished shard and
+leaves the output byte-identical.
+
+Deviations from the original: no JPEG re-encoding (lossless uint8 frames); a
+portrait frame (H > W) is scaled on its short side so that a square crop exists.
+"""
+
+from __future__ import annotations
+
+import bisect
+import hashlib
+import json
+import os
+import random
+import shutil
+import tempfile
+import uuid
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset as _TorchDataset
+
+from .layout import N_SENSORS, Trajectory, force_to_voltage, scan_dataset
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "IMAGENET_MEAN",
+    "IMAGENET_STD",
+    "PackedDataError",
+    "binarize",
+    "on_frames",
+    "select_frames",
+    "split_vids",
+    "load_frame",
+    "effective_threshold",
+    "prepare",
+    "load_index",
+    "PackedDataset",
+]
+
+FORMAT_NAME = "vtdexmanip-packed"
+FORMAT_VERSION = 1
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+_ARRAYS = ("images", "tactile", "voltage", "traj", "frame", "class_id")
+
+
+class PackedDataError(RuntimeError):
+    """The packed folder is missing, incomplete or corrupt; the message says how to fix it."""
+
+
+# --------------------------------------------------------------------------------------
+# Tactile rules
+# --------------------------------------------------------------------------------------
+def effective_threshold(voltage_threshold: float = 0.2, force_threshold: float | None = None) -> float:
+    """The voltage threshold in use: ``force_threshold`` (newtons) converted through the
+    glove calibration when given, else ``voltage_threshold``."""
+    if force_threshold is not None:
+        return float(force_to_voltage(float(force_threshold)))
+    return float(voltage_threshold)
+
+
+def binarize(voltages: Any, threshold: float) -> np.ndarray:
+    """1.0 where a voltage is strictly above ``threshold``, else 0.0 (float32).
+
+    Strict ``>`` like the original ``binary_0_2`` variant.
+    """
+    return (np.asarray(voltages, dtype=np.float64) > threshold).astype(np.float32)
+
+
+def on_frames(voltages: Any, threshold: float) -> np.ndarray:
+    """Boolean per frame: any channel ``>= threshold`` (the original trigger rule).
+
+    ``voltages`` is (T, 20) or (T, 4, 5).
+    """
+    v = np.asarray(voltages, dtype=np.float64)
+    return (v.reshape(len(v), -1) >= threshold).any(axis=1)
+
+
+def select_frames(voltages: Any, threshold: float, trim: float = 0.1) -> np.ndarray:
+    """Positions (into the sorted frame list) of the frames that become samples.
+
+    Drop the first and last ``int(trim * n)`` frames; but if the number of
+    on-frames is larger than what remains, use exactly the on-frames.
+    """
+    v = np.asarray(voltages)
+    n = len(v)
+    k = int(trim * n)
+    trimmed = np.arange(k, n - k, dtype=np.int64)
+    on = np.nonzero(on_frames(v, threshold))[0].astype(np.int64)
+    return on if len(on) > len(trimmed) else trimmed
+
+
+def split_vids(vids: Sequence[str], seed: int = 0, val_fraction: float = 0.2) -> dict[str, list[str]]:
+    """Seeded split by trajectory: ``int(N * val_fraction)`` go to val, the rest to train.
+
+    The vids are sorted before shuffling so the result does not depend on the
+    order the file system lists them in; each split is returned sorted.
+    """
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError("val_fraction must be in [0, 1)")
+    order = sorted(str(v) for v in vids)
+    random.Random(seed).shuffle(order)
+    n_val = int(len(order) * val_fraction + 1e-9)
+    return {"train": sorted(order[n_val:]), "val": sorted(order[:n_val])}
+
+
+# --------------------------------------------------------------------------------------
+# Frames
+# --------------------------------------------------------------------------------------
+def load_frame(path: str | os.PathLike, size: int = 240) -> np.ndarray:
+    """Decode a frame, scale it to height ``size`` (bilinear, antialiased) keeping the
+    aspect ratio, and centre-crop ``size x size``. Returns uint8 (size, size, 3)."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im = im.convert("RGB")
+            w, h = im.size
+            scale = size / min(w, h)  # == size / h for the usual landscape frames
+            nw, nh = max(size, int(round(w * scale))), max(size, int(round(h * scale)))
+            im = im.resize((nw, nh), Image.BILINEAR)
+            left, top = int(round((nw - size) / 2.0)), int(round((nh - size) / 2.0))
+            im = im.crop((left, top, left + size, top + size))
+            return np.asarray(im, dtype=np.uint8)
+    except Exception as exc:
+        raise PackedDataError(
+            f"cannot decode frame {path} ({type(exc).__name__}: {exc}); run "
+            "vtdexmanip.data.layout.check_dataset(src) to list every broken file"
+        ) from exc
+
+
+def _load_frame_job(args: tuple[str, int]) -> np.ndarray:
+    return load_frame(args[0], args[1])
+
+
+# --------------------------------------------------------------------------------------
+# Small file helpers
+# --------------------------------------------------------------------------------------
+def _atomic_write_json(path: Path, obj: Any) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(obj, fh, indent=1, sort_keys=True)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype, int]:
+    """(shape, dtype, data offset) of a .npy file, reading only its header."""
+    with open(path, "rb") as fh:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            raise ValueError(f"unsupported .npy version {version}")
+        if fortran:
+            raise ValueError("Fortran-ordered array")
+        return tuple(shape), dtype, fh.tell()
+
+
+def _verify_shard(shard_dir: Path, fingerprint: str | None = None) -> str | None:
+    """None if the shard folder is complete and consistent, else a description of the defect."""
+    meta_path = shard_dir / "shard.json"
+    if not meta_path.is_file():
+        return f"{meta_path} is missing"
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        return f"{meta_path} is unreadable ({exc})"
+    if fingerprint is not None and meta.get("fingerprint") != fingerprint:
+        return f"{shard_dir} was built from other sources or settings"
+    n = meta.get("n")
+    for name in _ARRAYS:
+        p = shard_dir / f"{name}.npy"
+        spec = meta.get("files", {}).get(name)
+        if not p.is_file():
+            return f"{p} is missing"
+        if spec is None:
+            return f"{meta_path} does not describe {p.name}"
+        try:
+            shape, dtype, offset = _npy_header(p)
+        except Exception as exc:
+            return f"{p} has a corrupt .npy header ({exc})"
+        if list(shape) != spec["shape"] or str(dtype) != spec["dtype"] or shape[0] != n:
+            return f"{p} holds {dtype}{list(shape)}, expected {spec['dtype']}{spec['shape']}"
+        expected = offset + int(np.prod(shape)) * dtype.itemsize
+        actual = p.stat().st_size
+        if actual != expected or actual != spec["bytes"]:
+            return f"{p} is truncated or corrupt ({actual} bytes, expected {expected})"
+    return None
+
+
+# --------------------------------------------------------------------------------------
+# prepare
+# --------------------------------------------------------------------------------------
+def _shard_name(k: int) -> str:
+    return f"shard_{k:05d}"
+
+
+def _is_relative_to(a: Path, b: Path) -> bool:
+    try:
+        a.relative_to(b)
+        return True
+    except ValueError:
+        return False
+
+
+def _plan_split(trajs: list[Trajectory], thr: float, trim: float):
+    rows_traj, rows_pos = [], []
+    traj_info = []
+    for t_id, t in enumerate(trajs):
+        sel = select_frames(t.tactile_flat, thr, trim)
+        rows_traj.append(np.full(len(sel), t_id, dtype=np.int32))
+        rows_pos.append(sel.astype(np.int64))
+        info = {
+            "vid": t.vid,
+            "class": t.cls,
+            "class_id": t.class_id,
+            "n_frames": t.n_frames,
+            "n_selected": int(len(sel)),
+            "n_on": int(on_frames(t.tactile_flat, thr).sum()),
+        }
+        if t.object_name is not None:
+            info["object"] = t.object_name
+        traj_info.append(info)
+    traj_col = np.concatenate(rows_traj) if rows_traj else np.zeros(0, np.int32)
+    pos_col = np.concatenate(rows_pos) if rows_pos else np.zeros(0, np.int64)
+    return traj_col, pos_col, traj_info
+
+
+def _shard_fingerprint(config: dict, trajs, traj_col, pos_col, start, stop) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"format": FORMAT_NAME, "version": FORMAT_VERSION, **config}, sort_keys=True).encode())
+    for r in range(start, stop):
+        t = trajs[traj_col[r]]
+        p = int(pos_col[r])
+        fp = t.frame_paths[p]
+        st = fp.stat()
+        h.update(f"{traj_col[r]}|{t.vid}|{t.class_id}|{fp.name}|{t.frame_idx[p]}|{st.st_size}|{st.st_mtime_ns}|".encode())
+        h.update(np.ascontiguousarray(t.tactile_flat[p], dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def _write_shard(
+    split_dir: Path,
+    name: str,
+    fingerprint: str,
+    trajs: list[Trajectory],
+    rows: np.ndarray,
+    traj_col: np.ndarray,
+    pos_col: np.ndarray,
+    size: int,
+    thr: float,
+    pool,
+) -> None:
+    n = len(rows)
+    tmp = split_dir / f".{name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        volts = np.stack([trajs[traj_col[r]].tactile_flat[pos_col[r]] for r in rows]).astype(np.float64) if n else np.zeros((0, N_SENSORS))
+        arrays = {
+            "tactile": binarize(volts, thr).reshape(n, N_SENSORS),
+            "voltage": volts.astype(np.float32).reshape(n, N_SENSORS),
+            "traj": traj_col[rows].astype(np.int32),
+            "frame": np.array([trajs[traj_col[r]].frame_idx[pos_col[r]] for r in rows], dtype=np.int32),
+            "class_id": np.array([trajs[traj_col[r]].class_id for r in rows], dtype=np.int32),
+        }
+        img_path = tmp / "images.npy"
+        images = np.lib.format.open_memmap(img_path, mode="w+", dtype=np.uint8, shape=(n, size, size, 3))
+        jobs = [(str(trajs[traj_col[r]].frame_paths[pos_col[r]]), size) for r in rows]
+        frames = pool.imap(_load_frame_job, jobs, chunksize=8) if pool is not None else map(_load_frame_job, jobs)
+        for k, fr in enumerate(frames):
+            images[k] = fr
+        images.flush()
+        del images
+        for key, arr in arrays.items():
+            np.save(tmp / f"{key}.npy", arr, allow_pickle=False)
+        files = {}
+        for key in _ARRAYS:
+            p = tmp / f"{key}.npy"
+            _fsync(p)
+            shape, dtype, _ = _npy_header(p)
+            files[key] = {"shape": list(shape), "dtype": str(dtype), "bytes": p.stat().st_size}
+        _atomic_write_json(tmp / "shard.json", {"fingerprint": fingerprint, "n": n, "files": files})
+
+        final = split_dir / name
+        old = None
+        if final.exists():
+            old = split_dir / f".{name}.old-{uuid.uuid4().hex[:8]}"
+            os.rename(final, old)
+        os.rename(tmp, final)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def prepare(
+    src: str | os.PathLike,
+    dst: str | os.PathLike,
+    seed: int = 0,
+    val_fraction: float = 0.2,
+    size: int = 240,
+    voltage_threshold: float = 0.2,
+    force_threshold: float | None = None,
+    trim: float = 0.1,
+    *,
+    shard_size: int = 512,
+    workers: int = 0,
+    strict: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Preprocess the released dataset at ``src`` into the packed format at ``dst``.
+
+    ``force_threshold`` (newtons), when given, replaces ``voltage_threshold``
+    through the glove calibration; the same threshold drives binarisation and
+    the on-frame rule.  ``shard_size`` is the number of samples per shard and
+    ``workers`` > 0 decodes frames in that many processes.  With ``strict`` any
+    problem found by the (non-decoding) scan aborts; otherwise broken
+    trajectories are skipped.  ``src`` is only read.
+
+    Returns a summary ``{"threshold", "splits": {split: {"n_trajectories",
+    "n_samples", "n_shards", "written", "skipped"}}}``.
+    """
+    src_p, dst_p = Path(src).resolve(), Path(dst).resolve()
+    if dst_p == src_p or _is_relative_to(dst_p, src_p):
+        raise ValueError(f"dst {dst_p} must not be inside the source folder {src_p}")
+    if shard_size < 1:
+        raise ValueError("shard_size must be >= 1")
+    say = progress or (lambda msg: None)
+
+    ds = scan_dataset(src_p, strict=strict)
+    if len(ds) == 0:
+        raise PackedDataError(f"no usable trajectories in {src_p}; run check_dataset({str(src_p)!r}) to see why")
+    thr = effective_threshold(voltage_threshold, force_threshold)
+    config = {
+        "seed": int(seed),
+        "val_fraction": float(val_fraction),
+        "size": int(size),
+        "voltage_threshold": float(voltage_threshold),
+        "force_threshold": None if force_threshold is None else float(force_threshold),
+        "threshold": thr,
+        "trim": float(trim),
+        "shard_size": int(shard_size),
+    }
+    by_vid = {t.vid: t for t in ds}
+    splits = split_vids(list(by_vid), seed, val_fraction)
+    dst_p.mkdir(parents=True, exist_ok=True)
+
+    pool = None
+    if workers and workers > 0:
+        import multiprocessing as mp
+
+        pool = mp.get_context("spawn").Pool(workers)
+    summary: dict[str, Any] = {"threshold": thr, "splits": {}}
+    try:
+        for split, vids in splits.items():
+            trajs = [by_vid[v] for v in vids]
+            split_dir = dst_p / split
+            split_dir.mkdir(exist_ok=True)
+            traj_col, pos_col, traj_info = _plan_split(trajs, thr, trim)
+            n = len(traj_col)
+            bounds = [(s, min(s + shard_size, n)) for s in range(0, n, shard_size)]
+            prints = [_shard_fingerprint(config, trajs, traj_col, pos_col, a, b) for a, b in bounds]
+            split_print = hashlib.sha256("".join(prints).encode() + json.dumps(traj_info, sort_keys=True).encode()).hexdigest()
+
+            index_path = split_dir / "index.json"
+            if index_path.exists():
+                try:
+                    old_print = json.loads(index_path.read_text(encoding="utf-8")).get("fingerprint")
+                except (OSError, ValueError):
+                    old_print = None
+                if old_print != split_print:
+                    index_path.unlink()  # the index must never describe shards that are being replaced
+
+            written = skipped = 0
+            for k, ((a, b), fp) in enumerate(zip(bounds, prints)):
+                name = _shard_name(k)
+                if _verify_shard(split_dir / name, fp) is None:
+                    skipped += 1
+                    continue
+                if index_path.exists():  # a shard went bad under an otherwise current index
+                    index_path.unlink()
+                say(f"{split}: writing {name} ({b - a} samples)")
+                _write_shard(split_dir, name, fp, trajs, np.arange(a, b), traj_col, pos_col, size, thr, pool)
+                written += 1
+
+            classes = {str(t.class_id): t.cls for t in sorted(ds, key=lambda t: t.class_id)}
+            index = {
+                "format": FORMAT_NAME,
+                "version": FORMAT_VERSION,
+                "split": split,
+                "fingerprint": split_print,
+                "config": config,
+                "n_samples": int(n),
+                "image_shape": [int(size), int(size), 3],
+                "shards": [
+                    {"name": _shard_name(k), "n": b - a, "start": a, "fingerprint": fp}
+                    for k, ((a, b), fp) in enumerate(zip(bounds, prints))
+                ],
+                "trajectories": traj_info,
+                "classes": classes,
+            }
+            if written or not index_path.exists():
+                _atomic_write_json(index_path, index)
+            # leftovers: shards beyond the current count, temp/old folders of interrupted runs
+            for p in split_dir.iterdir():
+                stale_shard = p.name.startswith("shard_") and p.name not in {s["name"] for s in index["shards"]}
+                if p.is_dir() and (stale_shard or p.name.startswith((".shard_",))):
+                    shutil.rmtree(p, ignore_errors=True)
+            summary["splits"][split] = {
+                "n_trajectories": len(trajs),
+                "n_samples": int(n),
+                "n_shards": len(bounds),
+                "written": written,
+                "skipped": skipped,
+            }
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+
+    manifest = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "config": config, "splits": splits}
+    mpath = dst_p / "splits.json"
+    try:
+        unchanged = json.loads(mpath.read_text(encoding="utf-8")) == json.loads(json.dumps(manifest))
+    except (OSError, ValueError):
+        unchanged = False
+    if not unchanged:
+        _atomic_write_json(mpath, manifest)
+    return summary
+
+
+# --------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------
+def load_index(dst: str | os.PathLike, split: str) -> dict:
+    """The parsed ``<dst>/<split>/index.json``; a :class:`PackedDataError` explains how
+    to (re)build it when it is missing or unreadable."""
+    path = Path(dst) / split / "index.json"
+    fix = f"run vtdexmanip.data.preprocess.prepare(<raw dataset folder>, {str(dst)!r}) (it resumes an interrupted run)"
+    if not path.is_file():
+        raise PackedDataError(f"packed index {path} not found: the folder was never prepared or the run did not finish; {fix}")
+    try:
+        index = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise PackedDataError(f"packed index {path} is unreadable ({exc}); delete it and {fix}") from exc
+    if index.get("format") != FORMAT_NAME or index.get("version") != FORMAT_VERSION:
+        raise PackedDataError(
+            f"{path} is not a {FORMAT_NAME} v{FORMAT_VERSION} index; delete {path.parent} and {fix}"
+        )
+    return index
+
+
+class PackedDataset(_TorchDataset):
+    """Samples of one split of a :func:`prepare` output.
+
+    ``ds[i]`` returns ``(image, tactile)``: the image is a uint8 tensor
+    (3, H, W), or, with ``normalize=True``, float32 scaled to [0, 1] and
+    normalised with the ImageNet mean/std; ``resize`` (e.g. 224, as in the
+    original loader) resizes bilinearly with antialiasing first.  ``tactile``
+    is the float32 binary vector (20,).  With ``return_meta=True`` a third
+    element ``{"traj", "vid", "frame", "class_id", "voltage"}`` is added.
+
+    Images are memory-mapped (one contiguous read per sample); the small
+    per-sample arrays are loaded into memory.  The object pickles without its
+    open maps, so it works with multi-process DataLoaders.  All shards are
+    checked against their headers and sizes on construction (``verify``).
+    """
+
+    def __init__(
+        self,
+        dst: str | os.PathLike,
+        split: str = "train",
+        normalize: bool = False,
+        resize: int | None = None,
+        return_meta: bool = False,
+        verify: bool = True,
+    ):
+        self.root = Path(dst)
+        self.split = split
+        self.normalize = normalize
+        self.resize = resize
+        self.return_meta = return_meta
+        self.index = load_index(dst, split)
+        self.trajectories = self.index["trajectories"]
+        self._shards = self.index["shards"]
+        self._starts = [s["start"] for s in self._shards]
+        if verify:
+            for s in self._shards:
+                err = _verify_shard(self._dir(s), s["fingerprint"])
+                if err is not None:
+                    raise self._shard_error(s, err)
+        cols = {k: [] for k in _ARRAYS if k != "images"}
+        for s in self._shards:
+            for k in cols:
+                cols[k].append(self._load(s, k, mmap=False))
+        empty = {"tactile": (0, N_SENSORS), "voltage": (0, N_SENSORS)}
+        cat = {k: (np.concatenate(v) if v else np.zeros(empty.get(k, (0,)), np.float32)) for k, v in cols.items()}
+        self.tactile: np.ndarray = cat["tactile"]
+        self.voltage: np.ndarray = cat["voltage"]
+        self.traj: np.ndarray = cat["traj"]
+        self.frame: np.ndarray = cat["frame"]
+        self.class_id: np.ndarray = cat["class_id"]
+        if len(self.tactile) != self.index["n_samples"]:
+            raise PackedDataError(
+                f"{self.root / split / 'index.json'} lists {self.index['n_samples']} samples but the shards hold "
+                f"{len(self.tactile)}; re-run prepare(<raw dataset folder>, {str(dst)!r})"
+            )
+        self._maps: dict[int, np.ndarray] = {}
+        mean = torch.tensor(IMAGENET_MEAN, dtype=torch.float32).view(3, 1, 1)
+        std = torch.tensor(IMAGENET_STD, dtype=torch.float32).view(3, 1, 1)
+        self._mean, self._std = mean, std
+
+    # -- helpers -------------------------------------------------------------------
+    def _dir(self, shard: dict) -> Path:
+        return self.root / self.split / shard["name"]
+
+    def _shard_error(self, shard: dict, detail: str) -> PackedDataError:
+        return PackedDataError(
+            f"packed shard {self._dir(shard)} is unusable: {detail}. Delete that folder and re-run "
+            f"vtdexmanip.data.preprocess.prepare(<raw dataset folder>, {str(self.root)!r}) to rebuild it"
+        )
+
+    def _load(self, shard: dict, key: str, mmap: bool) -> np.ndarray:
+        path = self._dir(shard) / f"{key}.npy"
+        try:
+            arr = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+        except Exception as exc:
+            raise self._shard_error(shard, f"cannot load {path.name} ({type(exc).__name__}: {exc})") from exc
+        if len(arr) != shard["n"]:
+            raise self._shard_error(shard, f"{path.name} holds {len(arr)} rows, expected {shard['n']}")
+        return arr
+
+    def _images(self, k: int) -> np.ndarray:
+        m = self._maps.get(k)
+        if m is None:
+            m = self._maps[k] = self._load(self._shards[k], "images", mmap=True)
+        return m
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state["_maps"] = {}
+        return state
+
+    # -- Dataset API ---------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self.index["n_samples"])
+
+    def image_array(self, i: int) -> np.ndarray:
+        """The stored uint8 (H, W, 3) frame of sample ``i`` (a copy)."""
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        k = bisect.bisect_right(self._starts, i) - 1
+        return np.array(self._images(k)[i - self._starts[k]])
+
+    def __getitem__(self, i: int):
+        i = int(i)
+        if i < 0:
+            i += len(self)
+        img = torch.from_numpy(np.ascontiguousarray(self.image_array(i).transpose(2, 0, 1)))
+        if self.resize is not None and tuple(img.shape[1:]) != (self.resize, self.resize):
+            x = torch.nn.functional.interpolate(
+                img[None].float(), size=(self.resize, self.resize), mode="bilinear", align_corners=False, antialias=True
+            )[0]
+            img = x if self.normalize else x.round().clamp_(0, 255).to(torch.uint8)
+        if self.normalize:
+            img = (img.float() / 255.0 - self._mean) / self._std
+        tac = torch.from_numpy(self.tactile[i].copy())
+        if not self.return_meta:
+            return img, tac
+        t = int(self.traj[i])
+        meta = {
+            "traj": t,
+            "vid": self.trajectories[t]["vid"],
+            "frame": int(self.frame[i]),
+            "class_id": int(self.class_id[i]),
+            "voltage": torch.from_numpy(self.voltage[i].copy()),
+        }
+        return img, tac, meta

@@ -1,0 +1,79 @@
+"""Scene pieces shared by the tasks: physics options, table, lights, cameras, hand poses."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+TABLE_HEIGHT = 0.6
+TABLE_HALF = (0.5, 0.5, 0.3)
+
+# Hand-frame facts of the gymnasium-robotics Shadow Hand at zero joint angles (metres, in the
+# frame of `robot0:hand mount`): fingers along +z, palm normal along -y, thumb toward +x.
+HAND_KNUCKLE_MID = np.array([0.022, 0.01, 0.387])  # midway between the index and middle knuckles
+HAND_PALM_SURFACE_Y = -0.0111
+
+
+def new_scene(timestep: float, iterations: int = 30, ls_iterations: int = 15) -> mujoco.MjSpec:
+    spec = mujoco.MjSpec()
+    spec.option.timestep = timestep
+    spec.option.iterations = iterations
+    spec.option.ls_iterations = ls_iterations
+    spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.visual.global_.offwidth = 640
+    spec.visual.global_.offheight = 640
+    spec.visual.quality.shadowsize = 0
+    spec.stat.center = [0, 0, TABLE_HEIGHT]
+    spec.stat.extent = 0.6
+    world = spec.worldbody
+    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], rgba=[0.45, 0.47, 0.5, 1],
+                   contype=1, conaffinity=1)
+    world.add_light(name="key", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0.3, -0.3, 2.0],
+                   dir=[-0.15, 0.15, -1.0], diffuse=[0.7, 0.7, 0.7], ambient=[0.25, 0.25, 0.25], castshadow=False)
+    world.add_light(name="fill", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[-0.5, 0.5, 1.5],
+                   dir=[0.3, -0.3, -1.0], diffuse=[0.3, 0.3, 0.3], castshadow=False)
+    return spec
+
+
+def add_table(spec: mujoco.MjSpec, friction: float = 1.0) -> None:
+    """A fixed 1 x 1 x 0.6 m table with its top at z = 0.6 (the original's table was a free box)."""
+    spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(TABLE_HALF),
+                            pos=[0, 0, TABLE_HALF[2]], rgba=[0.62, 0.5, 0.38, 1], friction=[friction, 0.005, 0.0001],
+                            contype=1, conaffinity=1)
+
+
+def look_at_quat(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Quaternion of a MuJoCo camera at `eye` looking at `target` (camera looks along -z)."""
+    eye, target, up = (np.asarray(v, dtype=float) for v in (eye, target, up))
+    back = eye - target
+    back /= np.linalg.norm(back)
+    right = np.cross(up, back)
+    if np.linalg.norm(right) < 1e-9:
+        right = np.cross((0.0, 1.0, 0.0), back)
+    right /= np.linalg.norm(right)
+    cam_up = np.cross(back, right)
+    mat = np.stack([right, cam_up, back], axis=1)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, mat.flatten())
+    return quat
+
+
+def add_camera(spec: mujoco.MjSpec, name: str, eye, target, fovy: float = 45.0, body=None) -> None:
+    parent = body if body is not None else spec.worldbody
+    parent.add_camera(name=name, pos=list(eye), quat=list(look_at_quat(eye, target)), fovy=fovy)
+
+
+def palm_down_mount(knuckle_xy, palm_surface_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mount pose of a palm-down hand with fingers along +x and the thumb toward +y.
+
+    Places the index/middle knuckle midpoint above `knuckle_xy` and the palm's surface at
+    height `palm_surface_z`.
+    """
+    rot = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # local (x, y, z) -> world (y, z, x)
+    local = HAND_KNUCKLE_MID.copy()
+    local[1] = HAND_PALM_SURFACE_Y
+    pos = np.array([knuckle_xy[0], knuckle_xy[1], palm_surface_z]) - rot @ local
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rot.flatten())
+    return pos, quat

@@ -1,0 +1,105 @@
+"""Tactile signal model: per-pad force (newtons) to the 20 binary glove bits.
+
+Pipeline per policy step, for an (N envs, 20 pads) force array::
+
+    force --(+ Gaussian noise, sigma in N)--> noisy force
+          --(threshold, or hysteresis over time)--> bits
+          --(masking)--> observation
+
+Hysteresis is carried over time per env and pad: a bit turns on above ``high``, turns off
+at or below ``low`` and otherwise keeps its previous value; `reset` clears it with the
+episode. (The original applied its recursion over the env index instead of time.)
+
+The glove's calibration between voltage U (V) and force F (N) is
+``U = 0.7216 * F**0.5025 + 0.0398``; `force_to_voltage` and `voltage_to_force` apply it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+CAL_A, CAL_B, CAL_C = 0.7216, 0.5025, 0.0398
+MASK_CHOICES = (None, "vis", "tac")
+
+
+def force_to_voltage(force):
+    """Glove voltage for a force in newtons (negative forces count as 0)."""
+    f = np.clip(np.asarray(force, dtype=np.float64), 0.0, None)
+    return CAL_A * np.power(f, CAL_B) + CAL_C
+
+
+def voltage_to_force(voltage):
+    """Inverse calibration; voltages at or below the zero-force offset give 0 N."""
+    u = np.asarray(voltage, dtype=np.float64)
+    return np.power(np.clip(u - CAL_C, 0.0, None) / CAL_A, 1.0 / CAL_B)
+
+
+@dataclass
+class TactileConfig:
+    threshold: float = 0.01
+    """A pad reads 1 when its (noisy) force exceeds this many newtons."""
+    noise_std: float = 0.0
+    """Gaussian noise sigma in newtons, added to the force before thresholding."""
+    hysteresis: tuple[float, float] | None = None
+    """(low, high) thresholds in N; replaces the single threshold when set."""
+    mask: str | None = None
+    """None, "vis" or "tac": which modality is zeroed at the observation."""
+
+    def validate(self) -> "TactileConfig":
+        if not np.isfinite(self.threshold) or self.threshold < 0:
+            raise ValueError(f"tactile threshold must be a finite force >= 0 N, got {self.threshold}")
+        if not np.isfinite(self.noise_std) or self.noise_std < 0:
+            raise ValueError(f"tactile noise_std must be >= 0 N, got {self.noise_std}")
+        if self.hysteresis is not None:
+            low, high = self.hysteresis
+            if not (0 <= low <= high):
+                raise ValueError(f"hysteresis needs 0 <= low <= high, got low={low}, high={high}")
+        if self.mask not in MASK_CHOICES:
+            raise ValueError(f"mask must be one of {MASK_CHOICES}, got {self.mask!r}")
+        return self
+
+
+class TactileModel:
+    """Stateful force-to-bits converter for a batch of envs."""
+
+    def __init__(self, num_envs: int, num_pads: int = 20, config: TactileConfig | None = None,
+                 rng: np.random.Generator | None = None):
+        self.config = (config or TactileConfig()).validate()
+        self.num_envs, self.num_pads = num_envs, num_pads
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.state = np.zeros((num_envs, num_pads), dtype=bool)
+
+    def reset(self, ids=None) -> None:
+        if ids is None:
+            self.state[:] = False
+        else:
+            self.state[ids] = False
+
+    def noisy(self, force: np.ndarray) -> np.ndarray:
+        if self.config.noise_std > 0:
+            return force + self.rng.normal(0.0, self.config.noise_std, size=force.shape)
+        return force
+
+    def bits(self, force: np.ndarray, ids=None) -> np.ndarray:
+        """Binary readings (float32, 0/1) for `force` of shape (num_envs, num_pads).
+
+        With `ids`, `force` holds only those envs' rows and only their state advances.
+        """
+        force = np.asarray(force, dtype=np.float64)
+        sel = slice(None) if ids is None else np.asarray(ids)
+        rows = self.num_envs if ids is None else len(sel)
+        if force.shape != (rows, self.num_pads):
+            raise ValueError(f"force must have shape {(rows, self.num_pads)}, got {force.shape}")
+        f = self.noisy(force)
+        if self.config.hysteresis is None:
+            on = f > self.config.threshold
+        else:
+            low, high = self.config.hysteresis
+            on = (f > high) | ((f > low) & self.state[sel])
+            self.state[sel] = on
+        out = on.astype(np.float32)
+        if self.config.mask == "tac":
+            out[:] = 0.0
+        return out

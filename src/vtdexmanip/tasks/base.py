@@ -1,0 +1,368 @@
+"""The task contract and the batched environment every task runs in.
+
+A task (one file under `tasks/`) supplies its config, a scene builder per object, the
+reset, reward terms as named functions and its success / termination rule. `VTDexEnv`
+does the rest for all tasks alike: it compiles one model per object, steps all envs with
+one `mujoco.batch.Batch` call per policy step, maps actions to joint targets, builds the
+observation groups (proprio, tactile bits, tactile forces, privileged state), latches
+success, resets finished envs in the same step, and recovers from unstable simulations.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ..sim.batch import BatchSim
+from ..sim.hand import NUM_PADS, hand_names
+from ..tactile import TactileConfig, TactileModel
+
+PROPRIO_CLIP = 5.0
+VEL_SCALE = 0.2
+MAX_QVEL = 1.0e3  # rad/s or m/s; beyond this a simulation counts as unstable
+
+
+@dataclass
+class EnvConfig:
+    num_envs: int = 16
+    split: str = "seen"
+    objects: tuple[str, ...] | None = None
+    """Object names to use instead of the whole split (env i runs objects[i % len])."""
+    seed: int = 0
+    nthread: int = 0
+    """Threads for batched stepping; 0 = all cores."""
+    timestep: float = 1.0 / 120.0
+    substeps: int = 2
+    """Physics steps per policy step: timestep x substeps = 1/60 s, the benchmark's rate."""
+    tactile: TactileConfig = field(default_factory=TactileConfig)
+    reset_noise: bool = True
+
+
+class Task:
+    """Base class of a task. Subclasses fill the class attributes and the hooks."""
+
+    name: ClassVar[str]
+    gym_id: ClassVar[str]
+    title: ClassVar[str]
+    episode_length: ClassVar[int]
+    hand_prefixes: ClassVar[tuple[str, ...]] = ("rh/",)
+    tactile_hand: ClassVar[str] = "rh/"
+    progress_label: ClassVar[str] = "progress"
+
+    def __init__(self, config: Any = None):
+        self.config = config if config is not None else self.default_config()
+
+    # -- to be provided by each task ---------------------------------------------------------
+    @classmethod
+    def default_config(cls):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def objects(self, split: str) -> tuple:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def build_spec(self, obj, env_config: EnvConfig) -> mujoco.MjSpec:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def setup(self, env: "VTDexEnv") -> None:
+        """Resolve model addresses once the env's models are compiled."""
+
+    def reset(self, env: "VTDexEnv", ids: np.ndarray) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def privileged(self, env: "VTDexEnv") -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def reward_terms(self, env: "VTDexEnv") -> dict[str, np.ndarray]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def success(self, env: "VTDexEnv") -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def terminated(self, env: "VTDexEnv") -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def progress(self, env: "VTDexEnv") -> np.ndarray:
+        """A per-env task progress value whose per-episode maximum is logged."""
+        return np.zeros(env.num_envs)
+
+    def object_names(self, split: str) -> list[str]:
+        return [o.name for o in self.objects(split)]
+
+
+class VTDexEnv(VectorEnv):
+    """N envs of one task, stepped together; a `gymnasium.vector.VectorEnv`.
+
+    Observations are a dict of float32 arrays: ``proprio`` (N, 48 per hand), ``tactile``
+    (N, 20 bits), ``tactile_force`` (N, 20 newtons) and ``privileged`` (N, task-specific).
+    Finished envs are reset within the same step (`AutoresetMode.SAME_STEP`); the last
+    observation of a finished episode is in ``info["final_obs"]``.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, task: Task, config: EnvConfig | None = None):
+        self.task = task
+        self.cfg = config if config is not None else EnvConfig()
+        cfg = self.cfg
+        if cfg.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {cfg.num_envs}")
+        if cfg.substeps < 1 or not (0 < cfg.timestep <= 0.02):
+            raise ValueError(f"need substeps >= 1 and 0 < timestep <= 0.02 s, got {cfg.substeps}, {cfg.timestep}")
+        self.num_envs = cfg.num_envs
+        self.episode_length = task.episode_length
+        self.policy_dt = cfg.timestep * cfg.substeps
+
+        objects = list(task.objects(cfg.split))
+        if cfg.objects:
+            by_name = {o.name: o for split in ("seen", "unseen") for o in task.objects(split)}
+            unknown = [n for n in cfg.objects if n not in by_name]
+            if unknown:
+                raise ValueError(f"unknown {task.name} object(s) {unknown}; known: {sorted(by_name)}")
+            objects = [by_name[n] for n in cfg.objects]
+        self.objects = objects
+        self.object_index = np.arange(self.num_envs) % len(objects)
+        self.object_models = [task.build_spec(o, cfg).compile() for o in objects]
+        models = [self.object_models[k] for k in self.object_index]
+        self.sim = BatchSim(models, nthread=cfg.nthread, outputs=("site_xpos", "xpos", "xquat"))
+        self.model = self.object_models[0]
+
+        self._resolve_hand()
+        self.rng = np.random.default_rng(cfg.seed)
+        self.tactile_model = TactileModel(self.num_envs, NUM_PADS, cfg.tactile, rng=self.rng)
+        self.progress_buf = np.zeros(self.num_envs, dtype=np.int64)
+        self.success_buf = np.zeros(self.num_envs, dtype=bool)
+        self.episode_return = np.zeros(self.num_envs)
+        self.episode_progress_max = np.zeros(self.num_envs)
+        self.last_actions = np.zeros((self.num_envs, self.num_actions), dtype=np.float32)
+        self.unstable_resets = 0
+        self._warnings = np.zeros(self.num_envs)
+        task.setup(self)
+        self.sim.forward()
+        self.privileged_dim = int(task.privileged(self).shape[1])
+
+        obs_space = {
+            "proprio": gym.spaces.Box(-PROPRIO_CLIP, PROPRIO_CLIP, (self.proprio_dim,), np.float32),
+            "tactile": gym.spaces.Box(0.0, 1.0, (NUM_PADS,), np.float32),
+            "tactile_force": gym.spaces.Box(0.0, np.inf, (NUM_PADS,), np.float32),
+            "privileged": gym.spaces.Box(-np.inf, np.inf, (self.privileged_dim,), np.float32),
+        }
+        self.single_observation_space = gym.spaces.Dict(obs_space)
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.num_actions,), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._obs = None
+
+    # -- model addresses --------------------------------------------------------------------
+    def _resolve_hand(self) -> None:
+        m = self.model
+        qadr, dadr, lo, hi, act_ids = [], [], [], [], []
+        for prefix in self.task.hand_prefixes:
+            names = hand_names(prefix)
+            for j in names["joints"]:
+                joint = m.joint(j)
+                qadr.append(joint.qposadr[0])
+                dadr.append(joint.dofadr[0])
+                lo.append(joint.range[0])
+                hi.append(joint.range[1])
+            act_ids += [m.actuator(a).id for a in names["actuators"]]
+        self.hand_qadr = np.array(qadr)
+        self.hand_dadr = np.array(dadr)
+        self.hand_lo, self.hand_hi = np.array(lo), np.array(hi)
+        self.act_ids = np.array(act_ids)
+        self.ctrl_lo = m.actuator_ctrlrange[self.act_ids, 0].copy()
+        self.ctrl_hi = m.actuator_ctrlrange[self.act_ids, 1].copy()
+        self.num_actions = len(act_ids)
+        self.proprio_dim = 2 * len(qadr)
+        names = hand_names(self.task.tactile_hand)
+        self.touch_adr = np.array([m.sensor_adr[m.sensor(s).id] for s in names["touch_sensors"]])
+        self.tip_site_ids = np.array([m.site(s).id for s in names["tip_sites"]])
+        self.mocap_ids = {p: m.body_mocapid[m.body(p + "mount").id] for p in self.task.hand_prefixes}
+        self.mocap_home = {p: (m.body(p + "mount").pos.copy(), m.body(p + "mount").quat.copy())
+                           for p in self.task.hand_prefixes}
+        self.privileged_dim = None  # set after the first privileged() call below
+
+    # -- gymnasium API -------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+            self.tactile_model.rng = self.rng
+        self._reset_envs(np.arange(self.num_envs))
+        self._obs = self._observe()
+        return self._copy_obs(self._obs), {}
+
+    def step(self, actions):
+        actions = self._check_actions(actions)
+        self.last_actions[:] = actions
+        targets = self.ctrl_lo + 0.5 * (actions + 1.0) * (self.ctrl_hi - self.ctrl_lo)
+        self.sim.ctrl[:, self.act_ids] = targets
+        self.sim.step(self.cfg.substeps)
+        unstable = self._unstable()
+        self.progress_buf += 1
+
+        terms = self.task.reward_terms(self)
+        reward = np.sum(list(terms.values()), axis=0) if terms else np.zeros(self.num_envs)
+        reward = np.where(unstable, 0.0, reward)
+        self.success_buf |= self.task.success(self) & ~unstable
+        terminated = self.task.terminated(self) & ~unstable
+        truncated = (self.progress_buf >= self.episode_length) | unstable
+        self.episode_return += reward
+        self.episode_progress_max = np.maximum(self.episode_progress_max, self.task.progress(self))
+
+        obs = self._observe()
+        done = terminated | truncated
+        info: dict[str, Any] = {
+            "reward_terms": terms,
+            "success": self.success_buf.copy(),
+            "unstable": unstable,
+            "unstable_resets": self.unstable_resets,
+        }
+        if done.any():
+            ids = np.flatnonzero(done)
+            info["final_obs"] = self._copy_obs(obs)
+            info["_final_obs"] = done.copy()
+            info["episode"] = {
+                "ids": ids,
+                "return": self.episode_return[ids].copy(),
+                "length": self.progress_buf[ids].copy(),
+                "success": self.success_buf[ids].copy(),
+                "progress_max": self.episode_progress_max[ids].copy(),
+                "object": self.object_index[ids].copy(),
+                "unstable": unstable[ids].copy(),
+            }
+            self._reset_envs(ids)
+            fresh = self._observe(ids)
+            for key in obs:
+                obs[key][ids] = fresh[key]
+        self._obs = obs
+        return self._copy_obs(obs), reward.astype(np.float32), terminated, truncated, info
+
+    def close_extras(self, **kwargs):
+        self.sim = None
+
+    # -- internals ------------------------------------------------------------------------------
+    def _check_actions(self, actions) -> np.ndarray:
+        a = np.asarray(actions, dtype=np.float64)
+        expected = (self.num_envs, self.num_actions)
+        if a.shape != expected:
+            raise ValueError(f"{self.task.name}: actions must have shape {expected} (num_envs, num_actions), "
+                             f"got {a.shape}")
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            raise ValueError(f"{self.task.name}: actions contain NaN or inf in env(s) "
+                             f"{np.flatnonzero(bad)[:10].tolist()}; the policy produced non-finite outputs "
+                             "(check for a diverged network or NaN observations)")
+        return np.clip(a, -1.0, 1.0)
+
+    def _unstable(self) -> np.ndarray:
+        qpos, qvel = self.sim.qpos, self.sim.qvel
+        bad = ~np.isfinite(qpos).all(axis=1) | ~np.isfinite(qvel).all(axis=1) | (np.abs(qvel) > MAX_QVEL).any(axis=1)
+        counts = self.sim.warning_counts()
+        bad |= (counts > self._warnings) | self.sim.failed
+        self._warnings = counts.astype(float)
+        if bad.any():
+            n = int(bad.sum())
+            self.unstable_resets += n
+            warnings.warn(f"{self.task.name}: {n} unstable simulation(s) {np.flatnonzero(bad)[:10].tolist()} "
+                          f"were reset (total {self.unstable_resets}); if this repeats, lower the timestep",
+                          RuntimeWarning, stacklevel=3)
+            # make the state finite before any reward or observation reads it
+            self.sim.reset(np.flatnonzero(bad))
+            self.sim.forward(np.flatnonzero(bad))
+        return bad
+
+    def _reset_envs(self, ids: np.ndarray) -> None:
+        ids = np.asarray(ids)
+        self.sim.reset(ids)
+        for prefix, mocap in self.mocap_ids.items():
+            pos, quat = self.mocap_home[prefix]
+            self.sim.mocap_pos[ids, mocap] = pos
+            self.sim.mocap_quat[ids, mocap] = quat
+        self.task.reset(self, ids)
+        self.sim.forward(ids)
+        self._warnings[ids] = self.sim.warning_counts()[ids]
+        self.progress_buf[ids] = 0
+        self.success_buf[ids] = False
+        self.episode_return[ids] = 0.0
+        self.episode_progress_max[ids] = 0.0
+        self.last_actions[ids] = 0.0
+        self.tactile_model.reset(ids)
+
+    def hand_state_reset(self, ids, q_interval: float, v_interval: float, signed: bool = False) -> None:
+        """The benchmark's hand reset: q = interval * (lo + (hi - lo) * U), qdot = v_interval * U[-1, 1]."""
+        n = len(ids)
+        u = self.rng.uniform(-1.0 if signed else 0.0, 1.0, size=(n, len(self.hand_qadr)))
+        q = q_interval * (self.hand_lo + (self.hand_hi - self.hand_lo) * u) if self.cfg.reset_noise else \
+            np.zeros((n, len(self.hand_qadr)))
+        q = np.clip(q, self.hand_lo, self.hand_hi)
+        qd = v_interval * self.rng.uniform(-1.0, 1.0, size=q.shape) if self.cfg.reset_noise else np.zeros_like(q)
+        self.sim.qpos[np.ix_(ids, self.hand_qadr)] = q
+        self.sim.qvel[np.ix_(ids, self.hand_dadr)] = qd
+        # position targets follow the reset pose (actuated joints are those with an actuator)
+        joint_of_act = self.model.actuator_trnid[self.act_ids, 0]
+        qadr_of_act = self.model.jnt_qposadr[joint_of_act]
+        self.sim.ctrl[np.ix_(ids, self.act_ids)] = np.clip(self.sim.qpos[np.ix_(ids, qadr_of_act)],
+                                                           self.ctrl_lo, self.ctrl_hi)
+
+    def hand_root_noise(self, ids, scale: float) -> None:
+        if scale <= 0 or not self.cfg.reset_noise:
+            return
+        for prefix, mocap in self.mocap_ids.items():
+            self.sim.mocap_pos[ids, mocap] += self.rng.uniform(-scale, scale, size=(len(ids), 3))
+
+    def touch_forces(self) -> np.ndarray:
+        return self.sim["sensordata"][:, self.touch_adr]
+
+    def tip_positions(self) -> np.ndarray:
+        return self.sim["site_xpos"][:, self.tip_site_ids]
+
+    def _observe(self, ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        sel = slice(None) if ids is None else ids
+        q = self.sim.qpos[sel][:, self.hand_qadr]
+        qd = self.sim.qvel[sel][:, self.hand_dadr]
+        unscaled = (2.0 * q - self.hand_hi - self.hand_lo) / (self.hand_hi - self.hand_lo)
+        proprio = np.clip(np.concatenate([unscaled, VEL_SCALE * qd], axis=1), -PROPRIO_CLIP, PROPRIO_CLIP)
+        force = self.touch_forces()
+        bits = self.tactile_model.bits(force[sel], ids=ids)
+        priv = self.task.privileged(self)[sel]
+        return {
+            "proprio": proprio.astype(np.float32),
+            "tactile": bits.astype(np.float32),
+            "tactile_force": force[sel].astype(np.float32),
+            "privileged": priv.astype(np.float32),
+        }
+
+    @staticmethod
+    def _copy_obs(obs):
+        return {k: v.copy() for k, v in obs.items()}
+
+    # -- state for exact resume -------------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        return {
+            "sim": self.sim.get_state(),
+            "progress": self.progress_buf.copy(), "success": self.success_buf.copy(),
+            "episode_return": self.episode_return.copy(), "episode_progress_max": self.episode_progress_max.copy(),
+            "last_actions": self.last_actions.copy(), "tactile_state": self.tactile_model.state.copy(),
+            "rng": self.rng.bit_generator.state, "unstable_resets": self.unstable_resets,
+            "obs": self._copy_obs(self._obs) if self._obs is not None else None,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self.sim.set_state(state["sim"])
+        self.progress_buf[:] = state["progress"]
+        self.success_buf[:] = state["success"]
+        self.episode_return[:] = state["episode_return"]
+        self.episode_progress_max[:] = state["episode_progress_max"]
+        self.last_actions[:] = state["last_actions"]
+        self.tactile_model.state[:] = state["tactile_state"]
+        self.rng.bit_generator.state = state["rng"]
+        self.unstable_resets = state["unstable_resets"]
+        self._warnings = self.sim.warning_counts().astype(float)
+        if state.get("obs") is not None:
+            self._obs = self._copy_obs(state["obs"])

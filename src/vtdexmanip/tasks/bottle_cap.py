@@ -1,0 +1,175 @@
+"""BottleCap Turning: unscrew a bottle's cap by more than 6 rad with a palm-down Shadow Hand.
+
+Reward (benchmark weights [0.5, 1, 0.5, 0]) per step, each term logged on its own:
+    angle        0.5 * min(theta, 7)
+    velocity     1.0 * clamp(dtheta, -10, 10), positive values only while a pad touches the cap
+    tip_height   0.5 * exp(-10 * sum_tips |z_target - z_tip|)
+    success      5 while success is latched
+Success: theta > 6 rad (latched). Termination: theta > 6.15 rad; timeout at 500 steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ..sim import scene
+from ..sim.hand import PAD_NAMES, attach_hand, hand_names
+from ..sim.objects import Bottle, bottles
+from .base import EnvConfig, Task, VTDexEnv
+
+
+@dataclass
+class BottleCapConfig:
+    episode_length: int = 500
+    angle_weight: float = 0.5
+    angle_cap: float = 7.0
+    velocity_weight: float = 1.0
+    velocity_clip: float = 10.0
+    tip_weight: float = 0.5
+    action_weight: float = 0.0
+    success_bonus: float = 5.0
+    success_angle: float = 6.0
+    terminate_angle: float = 6.15
+    touch_gate: bool = True
+    cap_damping: float = 0.1
+    cap_friction: float = 1.0
+    palm_clearance: float = 0.035
+    """Palm surface height above the cap's top at the zero pose (m)."""
+    knuckle_offset: float = 0.015
+    """How far the index/middle knuckles sit behind the cap axis (m)."""
+    hand_q_interval: float = 0.05
+    hand_v_interval: float = 0.1
+    hand_root_noise: float = 0.01
+
+
+class BottleCapTask(Task):
+    name = "bottle_cap"
+    gym_id = "VTDex-BottleCap-v0"
+    title = "BottleCap Turning"
+    episode_length = 500
+    progress_label = "max cap angle (rad)"
+
+    @classmethod
+    def default_config(cls) -> BottleCapConfig:
+        return BottleCapConfig()
+
+    def objects(self, split: str) -> tuple[Bottle, ...]:
+        return bottles(split)
+
+    # -- scene ------------------------------------------------------------------------------------
+    def build_spec(self, obj: Bottle, env_config: EnvConfig) -> mujoco.MjSpec:
+        cfg = self.config
+        spec = scene.new_scene(env_config.timestep)
+        scene.add_table(spec)
+        top = scene.TABLE_HEIGHT
+        bottle = spec.worldbody.add_body(name="bottle", pos=[0, 0, top])
+        cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
+        bottle.add_geom(name="bottle_body", type=cyl, size=[obj.body_radius, obj.body_height / 2, 0],
+                        pos=[0, 0, obj.body_height / 2], rgba=list(obj.body_rgba))
+        shoulder_r = 0.5 * (obj.body_radius + obj.neck_radius)
+        bottle.add_geom(name="bottle_shoulder", type=cyl, size=[shoulder_r, obj.shoulder_height / 2, 0],
+                        pos=[0, 0, obj.body_height + obj.shoulder_height / 2], rgba=list(obj.body_rgba))
+        bottle.add_geom(name="bottle_neck", type=cyl, size=[obj.neck_radius, obj.neck_height / 2, 0],
+                        pos=[0, 0, obj.body_height + obj.shoulder_height + obj.neck_height / 2],
+                        rgba=list(obj.body_rgba))
+        cap = bottle.add_body(name="cap", pos=[0, 0, obj.cap_base])
+        cap.add_joint(name="cap_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], range=[0, 2 * math.pi],
+                      limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=cfg.cap_damping)
+        cap.add_geom(name="cap", type=cyl, size=[obj.cap_radius, obj.cap_height / 2, 0], pos=[0, 0, obj.cap_height / 2],
+                     rgba=list(obj.cap_rgba), mass=obj.cap_mass, condim=4, friction=[cfg.cap_friction, 0.02, 0.001])
+        # a visual stripe so a camera can see the cap turn
+        cap.add_geom(name="cap_mark", type=mujoco.mjtGeom.mjGEOM_BOX,
+                     size=[obj.cap_radius * 0.8, 0.0025, 0.0006], pos=[obj.cap_radius * 0.2, 0, obj.cap_height],
+                     rgba=[1, 1, 1, 1], contype=0, conaffinity=0, mass=0, density=0)
+        pos, quat = scene.palm_down_mount((-cfg.knuckle_offset, 0.0), top + obj.cap_top + cfg.palm_clearance)
+        attach_hand(spec, "rh/", pos, quat)
+        # contact sensors: does pad i touch the cap (any geom order)?
+        for pad in PAD_NAMES:
+            spec.add_sensor(name=f"cap_contact_{pad}", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                            objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=f"rh/robot0:pad_{pad}",
+                            reftype=mujoco.mjtObj.mjOBJ_BODY, refname="cap", intprm=[1, 1, 1])
+        scene.add_camera(spec, "ego", np.array([-0.25, 0.35, 0.5]) + [0, 0, top], np.array([0.02, -0.02, 0.1]) + [0, 0, top])
+        scene.add_camera(spec, "third", np.array([0.25, 0.35, 0.5]) + [0, 0, top], np.array([-0.02, -0.02, 0.1]) + [0, 0, top])
+        return spec
+
+    def setup(self, env: VTDexEnv) -> None:
+        m = env.model
+        joint = m.joint("cap_hinge")
+        self.cap_q, self.cap_d = int(joint.qposadr[0]), int(joint.dofadr[0])
+        self.gate_adr = np.array([m.sensor_adr[m.sensor(f"cap_contact_{p}").id] for p in PAD_NAMES])
+        self.cap_body = m.body("cap").id
+        self.cap_center_z = np.array([scene.TABLE_HEIGHT + env.objects[k].cap_center for k in env.object_index])
+
+    # -- state access -------------------------------------------------------------------------------
+    def cap_angle(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qpos[:, self.cap_q]
+
+    def cap_velocity(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qvel[:, self.cap_d]
+
+    def pads_on_cap(self, env: VTDexEnv) -> np.ndarray:
+        """(N, 20) bool: pad i has a contact with the cap (either geom order)."""
+        return env.sim["sensordata"][:, self.gate_adr] > 0
+
+    # -- reset --------------------------------------------------------------------------------------
+    def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
+        cfg = self.config
+        env.hand_state_reset(ids, cfg.hand_q_interval, cfg.hand_v_interval)
+        env.hand_root_noise(ids, cfg.hand_root_noise)
+        env.sim.qpos[ids, self.cap_q] = 0.0
+        env.sim.qvel[ids, self.cap_d] = 0.0
+
+    # -- reward, success, termination -----------------------------------------------------------------
+    def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:
+        cfg = self.config
+        theta, dtheta = self.cap_angle(env), self.cap_velocity(env)
+        return {
+            "angle": cfg.angle_weight * angle_term(theta, cfg.angle_cap),
+            "velocity": cfg.velocity_weight * velocity_term(dtheta, self.pads_on_cap(env), cfg.velocity_clip,
+                                                            cfg.touch_gate),
+            "tip_height": cfg.tip_weight * tip_height_term(env.tip_positions()[:, :, 2], self.cap_center_z),
+            "action": -cfg.action_weight * np.sum(env.last_actions.astype(np.float64) ** 2, axis=1),
+            "success": cfg.success_bonus * env.success_buf.astype(np.float64),
+        }
+
+    def success(self, env: VTDexEnv) -> np.ndarray:
+        return self.cap_angle(env) > self.config.success_angle
+
+    def terminated(self, env: VTDexEnv) -> np.ndarray:
+        return self.cap_angle(env) > self.config.terminate_angle
+
+    def progress(self, env: VTDexEnv) -> np.ndarray:
+        return self.cap_angle(env).copy()
+
+    def privileged(self, env: VTDexEnv) -> np.ndarray:
+        theta, dtheta = self.cap_angle(env), self.cap_velocity(env)
+        tips = env.tip_positions()
+        return np.concatenate([
+            theta[:, None], 0.2 * dtheta[:, None], np.sin(theta)[:, None], np.cos(theta)[:, None],
+            self.pads_on_cap(env).any(axis=1, keepdims=True).astype(np.float64),
+            tips[:, :, 2] - self.cap_center_z[:, None],
+        ], axis=1)
+
+
+def angle_term(theta: np.ndarray, cap: float = 7.0) -> np.ndarray:
+    return np.minimum(theta, cap)
+
+
+def velocity_term(dtheta: np.ndarray, pads_on_cap: np.ndarray, clip: float = 10.0, gate: bool = True) -> np.ndarray:
+    """Clamped cap velocity; positive values count only while at least one pad touches the cap."""
+    v = np.clip(dtheta, -clip, clip)
+    if gate:
+        touching = pads_on_cap.any(axis=1)
+        v = np.where((v > 0) & ~touching, 0.0, v)
+    return v
+
+
+def tip_height_term(tip_z: np.ndarray, target_z: np.ndarray) -> np.ndarray:
+    return np.exp(-10.0 * np.sum(np.abs(target_z[:, None] - tip_z), axis=1))
+
+
+__all__ = ["BottleCapConfig", "BottleCapTask", "angle_term", "velocity_term", "tip_height_term", "hand_names"]

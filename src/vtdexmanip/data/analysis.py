@@ -181,7 +181,7 @@ def tsne_figure(
     """t-SNE of per-trajectory contact frequencies (20-d), coloured by class.
 
     The perplexity defaults to ``min(30, max(1, (N - 1) / 3))`` so that small
-    datasets work.  Trajectories without any contact are left out (listed
+    datasets work; exact t-SNE is used up to 500 trajectories, Barnes-Hut above.  Trajectories without any contact are left out (listed
     under ``"skipped"``).  Needs scikit-learn.
 
     Returns ``{"vids", "classes", "class_ids", "features" (N, 20),
@@ -211,7 +211,10 @@ def tsne_figure(
     X = np.stack(feats)
     perp = float(perplexity) if perplexity is not None else min(30.0, max(1.0, (n - 1) / 3.0))
     perp = min(perp, n - 1 - 1e-6)
-    emb = TSNE(n_components=2, perplexity=perp, init="pca", random_state=seed, learning_rate="auto").fit_transform(X)
+    method = "exact" if n <= 500 else "barnes_hut"  # exact is faster (and steadier) for small N
+    emb = TSNE(
+        n_components=2, perplexity=perp, init="pca", random_state=seed, learning_rate="auto", method=method
+    ).fit_transform(X)
 
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
     order = sorted(set(zip(class_ids, classes)))

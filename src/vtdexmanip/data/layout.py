@@ -51,6 +51,7 @@ __all__ = [
     "scan_dataset",
     "check_dataset",
     "write_raw_trajectory",
+    "scaled_center_crop",
 ]
 
 # --------------------------------------------------------------------------------------
@@ -335,6 +336,36 @@ def _check_image(path: Path) -> str | None:
     except Exception as exc:  # PIL raises many different types for bad files
         return f"{type(exc).__name__}: {exc}"
     return None
+
+
+def scaled_center_crop(path: str | os.PathLike, size: int = 240) -> np.ndarray:
+    """Decode a frame, scale it to height ``size`` keeping the aspect ratio (PIL
+    bilinear, which antialiases when shrinking) and cut the centred ``size x size``
+    square.  Returns uint8 (size, size, 3) RGB.
+
+    Frames are expected to be landscape (W >= H), as in the released data; a
+    portrait frame is scaled on its short side instead so that the square exists.
+    Raises ValueError naming the file if it cannot be decoded.
+    """
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            im = im.convert("RGB")
+            w, h = im.size
+            scale = size / min(w, h)  # == size / h for landscape frames
+            nw, nh = max(size, int(round(w * scale))), max(size, int(round(h * scale)))
+            im = im.resize((nw, nh), Image.BILINEAR)
+            left, top = int(round((nw - size) / 2.0)), int(round((nh - size) / 2.0))
+            im = im.crop((left, top, left + size, top + size))
+            return np.asarray(im, dtype=np.uint8)
+    except Exception as exc:  # PIL raises many types for broken files
+        raise ValueError(f"cannot decode frame {path} ({type(exc).__name__}: {exc})") from None
+
+
+def _crop_job(args: tuple[str, int]) -> np.ndarray:
+    """Picklable worker for process pools (this module does not import torch)."""
+    return scaled_center_crop(args[0], args[1])
 
 
 # --------------------------------------------------------------------------------------

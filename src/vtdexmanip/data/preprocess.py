@@ -48,7 +48,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset as _TorchDataset
 
-from .layout import N_SENSORS, Trajectory, force_to_voltage, scan_dataset
+from .layout import N_SENSORS, Trajectory, _crop_job, force_to_voltage, scaled_center_crop, scan_dataset
 
 __all__ = [
     "FORMAT_NAME",
@@ -139,28 +139,13 @@ def split_vids(vids: Sequence[str], seed: int = 0, val_fraction: float = 0.2) ->
 # --------------------------------------------------------------------------------------
 def load_frame(path: str | os.PathLike, size: int = 240) -> np.ndarray:
     """Decode a frame, scale it to height ``size`` (bilinear, antialiased) keeping the
-    aspect ratio, and centre-crop ``size x size``. Returns uint8 (size, size, 3)."""
-    from PIL import Image
+    aspect ratio, and centre-crop ``size x size``. Returns uint8 (size, size, 3).
 
+    Raises :class:`PackedDataError` naming the file when it cannot be decoded."""
     try:
-        with Image.open(path) as im:
-            im = im.convert("RGB")
-            w, h = im.size
-            scale = size / min(w, h)  # == size / h for the usual landscape frames
-            nw, nh = max(size, int(round(w * scale))), max(size, int(round(h * scale)))
-            im = im.resize((nw, nh), Image.BILINEAR)
-            left, top = int(round((nw - size) / 2.0)), int(round((nh - size) / 2.0))
-            im = im.crop((left, top, left + size, top + size))
-            return np.asarray(im, dtype=np.uint8)
-    except Exception as exc:
-        raise PackedDataError(
-            f"cannot decode frame {path} ({type(exc).__name__}: {exc}); run "
-            "vtdexmanip.data.layout.check_dataset(src) to list every broken file"
-        ) from exc
-
-
-def _load_frame_job(args: tuple[str, int]) -> np.ndarray:
-    return load_frame(args[0], args[1])
+        return scaled_center_crop(path, size)
+    except ValueError as exc:
+        raise PackedDataError(f"{exc}; run vtdexmanip.data.layout.check_dataset(src) to list every broken file") from exc
 
 
 # --------------------------------------------------------------------------------------
@@ -313,9 +298,14 @@ def _write_shard(
         img_path = tmp / "images.npy"
         images = np.lib.format.open_memmap(img_path, mode="w+", dtype=np.uint8, shape=(n, size, size, 3))
         jobs = [(str(trajs[traj_col[r]].frame_paths[pos_col[r]]), size) for r in rows]
-        frames = pool.imap(_load_frame_job, jobs, chunksize=8) if pool is not None else map(_load_frame_job, jobs)
-        for k, fr in enumerate(frames):
-            images[k] = fr
+        frames = pool.imap(_crop_job, jobs, chunksize=8) if pool is not None else map(_crop_job, jobs)
+        try:
+            for k, fr in enumerate(frames):
+                images[k] = fr
+        except ValueError as exc:  # raised by scaled_center_crop, names the frame
+            raise PackedDataError(
+                f"{exc}; run vtdexmanip.data.layout.check_dataset(src) to list every broken file"
+            ) from exc
         images.flush()
         del images
         for key, arr in arrays.items():

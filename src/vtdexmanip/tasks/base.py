@@ -158,6 +158,7 @@ class VTDexEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._obs = None
+        self._last_episode = None
 
     # -- model addresses --------------------------------------------------------------------
     def _resolve_hand(self) -> None:
@@ -241,6 +242,7 @@ class VTDexEnv(VectorEnv):
             for key in obs:
                 obs[key][ids] = fresh[key]
         self._obs = obs
+        self._last_episode = info.get("episode")
         return self._copy_obs(obs), reward.astype(np.float32), terminated, truncated, info
 
     def close_extras(self, **kwargs):

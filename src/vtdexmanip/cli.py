@@ -1,0 +1,171 @@
+"""The `vtdex` command line: tasks, methods, train, eval, view."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def _tactile_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tac-threshold", type=float, default=0.01, help="pad force threshold in N (default 0.01)")
+    p.add_argument("--tac-noise", type=float, default=0.0, help="Gaussian noise sigma on pad forces, N")
+    p.add_argument("--tac-hysteresis", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None,
+                   help="hysteresis thresholds in N (replaces --tac-threshold)")
+    p.add_argument("--mask", choices=["vis", "tac"], default=None, help="zero one modality")
+
+
+def _tactile_dict(args) -> dict:
+    out = {"threshold": args.tac_threshold, "noise_std": args.tac_noise, "mask": args.mask}
+    if args.tac_hysteresis:
+        out["hysteresis"] = tuple(args.tac_hysteresis)
+    return out
+
+
+def cmd_tasks(args) -> int:
+    from .tasks.registry import task_table
+
+    rows = task_table()
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="vtdexmanip tasks")
+    for col in ("task", "gym id", "title", "episode", "actions", "seen", "unseen"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(r["task"], r["gym_id"], r["title"], str(r["episode_length"]), str(r["action_dim"]),
+                      str(len(r["seen"])), str(len(r["unseen"])))
+    Console().print(table)
+    return 0
+
+
+def cmd_methods(args) -> int:
+    from .models.methods import METHODS
+
+    rows = [{"method": m.name, "modalities": list(m.modalities), "pretrained": m.pretrained,
+             "description": m.description} for m in METHODS.values()]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            print(f"{r['method']:6s} {'+'.join(r['modalities']):18s} {r['description']}")
+    return 0
+
+
+def cmd_train(args) -> int:
+    from .rl.train import RunConfig, train
+
+    cfg = RunConfig(task=args.task, method=args.method, seed=args.seed, preset=args.preset, num_envs=args.num_envs,
+                    iterations=args.iterations, nthread=args.threads, tactile=_tactile_dict(args), out=args.out)
+    trainer = train(cfg, resume=args.resume, quiet=args.quiet)
+    _print_curve_summary(trainer.history_path)
+    print(f"run folder: {trainer.run_dir}")
+    return 0
+
+
+def _print_curve_summary(history_path: str) -> None:
+    with open(history_path) as fh:
+        rows = [json.loads(line) for line in fh if line.strip()]
+    if not rows:
+        return
+    picks = sorted({0, len(rows) // 4, len(rows) // 2, 3 * len(rows) // 4, len(rows) - 1})
+    print("learning curve (iteration: mean step reward | mean return | success | mean max progress)")
+    for i in picks:
+        r = rows[i]
+        fmt = lambda v, f: "   -  " if v is None else format(v, f)  # noqa: E731
+        print(f"  {r['iteration']:6d}: {r['mean_reward']:7.3f} | {fmt(r['mean_return'], '8.1f')} | "
+              f"{fmt(r['success_rate'], '5.2f')} | {fmt(r['mean_progress_max'], '6.2f')}")
+
+
+def cmd_eval(args) -> int:
+    from .rl.evaluate import evaluate
+
+    result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
+                      seed=args.seed)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{result['task']} / {result['method']} (iteration {result['iteration']}), "
+                        f"{result['episodes_per_object']} episodes per object")
+    for col in ("split", "object", "success rate", "mean max progress"):
+        table.add_column(col)
+    for sp, res in result["splits"].items():
+        for name, o in res["objects"].items():
+            table.add_row(sp, name, f"{100 * o['success_rate']:.1f}%", f"{o['mean_progress_max']:.2f}")
+        table.add_row(sp, "[b]all[/b]", f"[b]{100 * res['success_rate']:.1f}%[/b]", "")
+    Console().print(table)
+    print(f"written: {os.path.join(args.run_dir, 'eval.json')}")
+    return 0
+
+
+def cmd_view(args) -> int:
+    from .sim.render import render_task_image
+
+    path = render_task_image(args.task, args.out, camera=args.camera, obj=args.object, size=args.size)
+    print(f"written: {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="vtdex", description="visual-tactile dexterous manipulation benchmark")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("tasks", help="list tasks and their object splits")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_tasks)
+
+    p = sub.add_parser("methods", help="list representation methods")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_methods)
+
+    p = sub.add_parser("train", help="train a PPO policy")
+    p.add_argument("--task", default="bottle_cap")
+    p.add_argument("--method", default="base")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--preset", default="quick", choices=["quick", "paper"])
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--iterations", type=int, default=None, help="total iterations (also when resuming)")
+    p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
+    p.add_argument("--out", default=None, help="run folder (default runs/<task>/<method>/seed<k>)")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
+    p.add_argument("--quiet", action="store_true")
+    _tactile_args(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate a run on seen / unseen objects")
+    p.add_argument("run_dir")
+    p.add_argument("--split", default="both", choices=["seen", "unseen", "both"])
+    p.add_argument("--episodes", type=int, default=100, help="episodes per object")
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("view", help="render a task scene to a PNG")
+    p.add_argument("--task", default="bottle_cap")
+    p.add_argument("--object", default=None)
+    p.add_argument("--camera", default="ego")
+    p.add_argument("--size", type=int, default=480)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_view)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError, NotImplementedError) as err:
+        print(f"vtdex {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

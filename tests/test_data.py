@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import pickle
 import shutil
 import sys
@@ -449,6 +448,17 @@ def test_writer_variants(tmp_path):
     assert [t.vid for t in ds] == ["7", "8"] and ds["7"].frame_paths[0].suffix == ".jpg"
     with pytest.raises(ValueError):
         write_raw_trajectory(root, "9", frames, rng.uniform(0, 1, (2, 4, 5)), "peg", 4)
+    # rewriting a trajectory replaces it
+    write_raw_trajectory(root, "8", frames[:2], rng.uniform(0, 1, (2, 4, 5)), "peg", 4, ext="jpg")
+    assert check_dataset(root) == [] and scan_dataset(root)["8"].n_frames == 2
+    # pickles holding anything but numbers/arrays are refused unless trusted
+    import fractions
+
+    (root / "tactile" / "7.pkl").write_bytes(pickle.dumps([fractions.Fraction(1, 2)] * 3))
+    (p,) = check_dataset(root)
+    assert p.kind == "unreadable_tactile" and p.path.endswith("7.pkl") and "trust_pickles" in p.message
+    (q,) = check_dataset(root, trust_pickles=True)
+    assert q.kind == "bad_tactile_shape"
 
 
 def test_prepare_rejects_dst_inside_src(raw):

@@ -60,7 +60,8 @@ def cmd_train(args) -> int:
     from .rl.train import RunConfig, train
 
     cfg = RunConfig(task=args.task, method=args.method, seed=args.seed, preset=args.preset, num_envs=args.num_envs,
-                    iterations=args.iterations, nthread=args.threads, tactile=_tactile_dict(args), out=args.out)
+                    iterations=args.iterations, nthread=args.threads, tactile=_tactile_dict(args), out=args.out,
+                    max_minutes=args.max_minutes)
     trainer = train(cfg, resume=args.resume, quiet=args.quiet)
     _print_curve_summary(trainer.history_path)
     print(f"run folder: {trainer.run_dir}")
@@ -135,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
     p.add_argument("--out", default=None, help="run folder (default runs/<task>/<method>/seed<k>)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop after this wall time (checkpointed)")
     p.add_argument("--quiet", action="store_true")
     _tactile_args(p)
     p.set_defaults(func=cmd_train)

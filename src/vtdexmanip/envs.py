@@ -56,6 +56,7 @@ def register_all() -> None:
 
 def _vector_entry(name: str):
     def make(num_envs: int = 1, **kwargs):
+        kwargs.pop("task", None)  # gymnasium forwards the single-env kwargs too
         return make_vec(name, num_envs=num_envs, **kwargs)
 
     return make

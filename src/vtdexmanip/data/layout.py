@@ -371,7 +371,7 @@ def _crop_job(args: tuple[str, int]) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # Scan and check
 # --------------------------------------------------------------------------------------
-def _scan(root: Path, decode_images: bool) -> tuple[list[Trajectory], list[Problem]]:
+def _scan(root: Path, decode_images: bool, trust_pickles: bool = False) -> tuple[list[Trajectory], list[Problem]]:
     problems: list[Problem] = []
     videos_dir, tactile_dir, info_dir = root / "videos", root / "tactile", root / "info"
     if not root.is_dir():
@@ -435,13 +435,16 @@ def _scan(root: Path, decode_images: bool) -> tuple[list[Trajectory], list[Probl
             bad = True
         else:
             try:
-                tac = load_tactile(tpath)
+                tac = load_tactile(tpath, trusted=trust_pickles)
             except ValueError as exc:
                 problems.append(Problem("bad_tactile_shape", str(tpath), str(exc), vid=vid))
                 bad = True
             except Exception as exc:  # unpickling errors, EOF, ...
+                hint = "; pass trust_pickles=True if the file is trusted" if isinstance(exc, pickle.UnpicklingError) else ""
                 problems.append(
-                    Problem("unreadable_tactile", str(tpath), f"cannot unpickle ({type(exc).__name__}: {exc})", vid=vid)
+                    Problem(
+                        "unreadable_tactile", str(tpath), f"cannot unpickle ({type(exc).__name__}: {exc}){hint}", vid=vid
+                    )
                 )
                 bad = True
         if tac is not None:
@@ -497,7 +500,7 @@ def _scan(root: Path, decode_images: bool) -> tuple[list[Trajectory], list[Probl
     return trajectories, problems
 
 
-def check_dataset(root: str | os.PathLike, decode_images: bool = True) -> list[Problem]:
+def check_dataset(root: str | os.PathLike, decode_images: bool = True, trust_pickles: bool = False) -> list[Problem]:
     """Every problem found in a released-layout folder (an empty list means clean).
 
     Checks folder structure, info records (missing, malformed, duplicate),
@@ -505,12 +508,16 @@ def check_dataset(root: str | os.PathLike, decode_images: bool = True) -> list[P
     tactile files (missing, unreadable, wrong entry shape, NaN/inf voltages)
     and that the number of tactile entries equals the number of frames.
     Each problem names the offending file.  The folder is only read.
+    Tactile pickles are loaded with a restricted unpickler (lists, numbers,
+    numpy arrays) unless ``trust_pickles``.
     """
-    _, problems = _scan(Path(root), decode_images)
+    _, problems = _scan(Path(root), decode_images, trust_pickles)
     return problems
 
 
-def scan_dataset(root: str | os.PathLike, strict: bool = True, decode_images: bool = False) -> Dataset:
+def scan_dataset(
+    root: str | os.PathLike, strict: bool = True, decode_images: bool = False, trust_pickles: bool = False
+) -> Dataset:
     """Read the released layout into a :class:`Dataset` (trajectories sorted by vid).
 
     Frames are not decoded unless ``decode_images``.  With ``strict`` (default)
@@ -518,7 +525,7 @@ def scan_dataset(root: str | os.PathLike, strict: bool = True, decode_images: bo
     trajectories are left out and the problems are kept in ``Dataset.problems``.
     """
     root = Path(root)
-    trajectories, problems = _scan(root, decode_images)
+    trajectories, problems = _scan(root, decode_images, trust_pickles)
     errors = [p for p in problems if p.severity == "error"]
     if strict and errors:
         raise DatasetError(
@@ -564,6 +571,7 @@ def write_raw_trajectory(
     ``tactile_as_list`` is False) and ``info/<vid>.json`` (a one-record list
     with ``id``, ``class``, ``class_id`` plus ``extra`` fields such as
     ``{"object": "mug_3"}``).  Returns the trajectory's video folder.
+    Rewriting an existing ``vid`` replaces it (stale frames are removed).
     The number of frames must equal the number of voltage arrays.
     """
     from PIL import Image
@@ -584,6 +592,10 @@ def write_raw_trajectory(
 
     vdir = root / "videos" / vid
     vdir.mkdir(parents=True, exist_ok=True)
+    names = {f"{vid}_idx={i}.{ext}" for i in range(len(frames))}
+    for old in vdir.iterdir():  # rewriting a trajectory: drop frames of the previous version
+        if old.is_file() and old.suffix.lower() in IMAGE_EXTENSIONS and old.name not in names:
+            old.unlink()
     for i, fr in enumerate(frames):
         arr = np.asarray(fr)
         if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:

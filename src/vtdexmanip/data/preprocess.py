@@ -27,8 +27,14 @@ shards, so a reader never sees an index that points at half-written data.
 Re-running with the same sources and settings skips every finished shard and
 leaves the output byte-identical.
 
-Deviations from the original: no JPEG re-encoding (lossless uint8 frames); a
-portrait frame (H > W) is scaled on its short side so that a square crop exists.
+Kept from the original: binarisation is strict (``v > threshold``) while a
+frame counts as "on" when any channel is ``>= threshold``; val gets
+``int(N * val_fraction)`` trajectories.
+
+Deviations from the original: no JPEG re-encoding (lossless uint8 frames); the
+default seed is 0 and the shuffle runs over the sorted vids, so which
+trajectories land in val differs from the original's seed-42 split; a portrait
+frame (H > W) is scaled on its short side so that a square crop exists.
 """
 
 from __future__ import annotations
@@ -344,6 +350,7 @@ def prepare(
     shard_size: int = 512,
     workers: int = 0,
     strict: bool = True,
+    trust_pickles: bool = False,
     progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Preprocess the released dataset at ``src`` into the packed format at ``dst``.
@@ -353,7 +360,9 @@ def prepare(
     the on-frame rule.  ``shard_size`` is the number of samples per shard and
     ``workers`` > 0 decodes frames in that many processes.  With ``strict`` any
     problem found by the (non-decoding) scan aborts; otherwise broken
-    trajectories are skipped.  ``src`` is only read.
+    trajectories are skipped; ``trust_pickles`` allows arbitrary objects in the
+    tactile pickles.  ``progress`` receives one line per shard written.
+    ``src`` is only read.
 
     Returns a summary ``{"threshold", "splits": {split: {"n_trajectories",
     "n_samples", "n_shards", "written", "skipped"}}}``.
@@ -365,7 +374,7 @@ def prepare(
         raise ValueError("shard_size must be >= 1")
     say = progress or (lambda msg: None)
 
-    ds = scan_dataset(src_p, strict=strict)
+    ds = scan_dataset(src_p, strict=strict, trust_pickles=trust_pickles)
     if len(ds) == 0:
         raise PackedDataError(f"no usable trajectories in {src_p}; run check_dataset({str(src_p)!r}) to see why")
     thr = effective_threshold(voltage_threshold, force_threshold)

@@ -67,6 +67,8 @@ class RunConfig:
     torch_threads: int = 0
     tactile: dict = field(default_factory=dict)
     out: str | None = None
+    max_minutes: float | None = None
+    """Stop (with a checkpoint) once this much wall time has passed; resume continues."""
 
     def resolved_preset(self) -> PPOPreset:
         if self.preset not in PRESETS:
@@ -227,6 +229,7 @@ class Trainer:
         obs = self.vec.get_observations()
         self.alg.train_mode()
         steps_per_it = self.preset.num_steps_per_env * self.env.num_envs
+        started = time.time()
         try:
             if progress:
                 progress.start()
@@ -262,7 +265,7 @@ class Trainer:
                     "mean_progress_max": float(np.mean(fin["progress_max"])) if fin["progress_max"] else None,
                     "episodes_this_iteration": len(ep_success),
                     "collect_s": t_collect, "learn_s": t_learn, "learning_rate": self.alg.learning_rate,
-                    "action_std": float(self.alg.get_policy().output_std.mean()),
+                    "action_std": float(self.alg.get_policy().output_std.detach().mean()),
                     "unstable_resets": self.env.unstable_resets,
                     **{f"loss/{k}": float(v) for k, v in losses.items()},
                     **{k.strip("/"): v / self.preset.num_steps_per_env for k, v in sums.items()},
@@ -273,11 +276,15 @@ class Trainer:
                         writer.add_scalar(_tb_name(key), value, self.iteration)
                 with open(self.history_path, "a") as fh:
                     fh.write(json.dumps(row) + "\n")
-                if self.iteration % self.preset.save_interval == 0 or self.iteration == total:
+                out_of_time = (self.config.max_minutes is not None
+                               and time.time() - started > 60.0 * self.config.max_minutes)
+                if self.iteration % self.preset.save_interval == 0 or self.iteration == total or out_of_time:
                     self.save()
                 if progress:
                     progress.update(task_id, completed=self.iteration,
                                     description=_describe(self.config, row))
+                if out_of_time:
+                    break
         finally:
             if progress:
                 progress.stop()
@@ -349,6 +356,7 @@ def train(config: RunConfig, resume: str | None = None, quiet: bool = False) -> 
         saved = run_config_from_dir(resume)
         if config.iterations is not None:
             saved.iterations = config.iterations
+        saved.max_minutes = config.max_minutes
         config = saved
     trainer = Trainer(config, quiet=quiet)
     if resume:

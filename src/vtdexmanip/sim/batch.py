@@ -57,7 +57,7 @@ class BatchSim:
     def warning_counts(self) -> np.ndarray:
         """(nsim,) total MuJoCo warnings raised so far per simulation."""
         warning = np.asarray(self.batch.warning)
-        return warning.reshape(self.nsim, -1, 2)[:, :, 0].sum(axis=1)
+        return warning.reshape(self.nsim, -1, 2)[:, :, 1].sum(axis=1)  # mjWarningStat: (lastinfo, number)
 
     def get_state(self) -> dict[str, np.ndarray]:
         state = {}

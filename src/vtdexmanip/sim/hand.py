@@ -61,22 +61,22 @@ class PadSpec:
 _R = -1.5708  # pads lying in the palm plane are rotated so their thin axis is local y
 PADS: tuple[PadSpec, ...] = (
     # distal row: little, ring, middle, index, thumb
-    PadSpec("distal_little", "lfdistal", "capsule", (0, -0.002, 0.018), (0.006, 0.004)),
-    PadSpec("distal_ring", "rfdistal", "capsule", (0, -0.002, 0.018), (0.006, 0.004)),
-    PadSpec("distal_middle", "mfdistal", "capsule", (0, -0.002, 0.018), (0.006, 0.004)),
-    PadSpec("distal_index", "ffdistal", "capsule", (0, -0.002, 0.018), (0.006, 0.004)),
+    PadSpec("distal_little", "lfdistal", "capsule", (0, -0.003, 0.018), (0.006, 0.004)),
+    PadSpec("distal_ring", "rfdistal", "capsule", (0, -0.003, 0.018), (0.006, 0.004)),
+    PadSpec("distal_middle", "mfdistal", "capsule", (0, -0.003, 0.018), (0.006, 0.004)),
+    PadSpec("distal_index", "ffdistal", "capsule", (0, -0.003, 0.018), (0.006, 0.004)),
     PadSpec("distal_thumb", "thdistal", "capsule", (-0.003, 0, 0.02), (0.008, 0.0035)),
     # middle row
-    PadSpec("middle_little", "lfmiddle", "capsule", (0, -0.002, 0.012), (0.007, 0.006)),
-    PadSpec("middle_ring", "rfmiddle", "capsule", (0, -0.002, 0.012), (0.007, 0.006)),
-    PadSpec("middle_middle", "mfmiddle", "capsule", (0, -0.002, 0.012), (0.007, 0.006)),
-    PadSpec("middle_index", "ffmiddle", "capsule", (0, -0.002, 0.012), (0.007, 0.006)),
+    PadSpec("middle_little", "lfmiddle", "capsule", (0, -0.003, 0.012), (0.007, 0.006)),
+    PadSpec("middle_ring", "rfmiddle", "capsule", (0, -0.003, 0.012), (0.007, 0.006)),
+    PadSpec("middle_middle", "mfmiddle", "capsule", (0, -0.003, 0.012), (0.007, 0.006)),
+    PadSpec("middle_index", "ffmiddle", "capsule", (0, -0.003, 0.012), (0.007, 0.006)),
     PadSpec("middle_thumb", "thmiddle", "capsule", (-0.006, 0, 0.015), (0.007, 0.006)),
     # proximal row
-    PadSpec("proximal_little", "lfproximal", "capsule", (0, -0.004, 0.02), (0.007, 0.006)),
-    PadSpec("proximal_ring", "rfproximal", "capsule", (0, -0.004, 0.02), (0.007, 0.006)),
-    PadSpec("proximal_middle", "mfproximal", "capsule", (0, -0.004, 0.02), (0.007, 0.006)),
-    PadSpec("proximal_index", "ffproximal", "capsule", (0, -0.004, 0.02), (0.007, 0.006)),
+    PadSpec("proximal_little", "lfproximal", "capsule", (0, -0.005, 0.02), (0.007, 0.006)),
+    PadSpec("proximal_ring", "rfproximal", "capsule", (0, -0.005, 0.02), (0.007, 0.006)),
+    PadSpec("proximal_middle", "mfproximal", "capsule", (0, -0.005, 0.02), (0.007, 0.006)),
+    PadSpec("proximal_index", "ffproximal", "capsule", (0, -0.005, 0.02), (0.007, 0.006)),
     PadSpec("proximal_thumb", "thproximal", "capsule", (0, -0.008, 0.02), (0.007, 0.006)),
     # knuckles (little on its metacarpal) and palm
     PadSpec("knuckle_little", "lfmetacarpal", "box", (-0.016, -0.01, 0.023), (0.005, 0.005, 0.002), (_R, 0, 0)),

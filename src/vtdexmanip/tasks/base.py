@@ -207,10 +207,10 @@ class VTDexEnv(VectorEnv):
         unstable = self._unstable()
         self.progress_buf += 1
 
+        self.success_buf |= self.task.success(self) & ~unstable  # latched before the reward reads it
         terms = self.task.reward_terms(self)
         reward = np.sum(list(terms.values()), axis=0) if terms else np.zeros(self.num_envs)
         reward = np.where(unstable, 0.0, reward)
-        self.success_buf |= self.task.success(self) & ~unstable
         terminated = self.task.terminated(self) & ~unstable
         truncated = (self.progress_buf >= self.episode_length) | unstable
         self.episode_return += reward

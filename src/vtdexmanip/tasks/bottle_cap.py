@@ -87,10 +87,10 @@ class BottleCapTask(Task):
                      rgba=[1, 1, 1, 1], contype=0, conaffinity=0, mass=0, density=0)
         pos, quat = scene.palm_down_mount((-cfg.knuckle_offset, 0.0), top + obj.cap_top + cfg.palm_clearance)
         attach_hand(spec, "rh/", pos, quat)
-        # contact sensors: does pad i touch the cap (any geom order)?
+        # contact sensors: is there a contact with the cap inside pad i's sensing volume (either geom order)?
         for pad in PAD_NAMES:
             spec.add_sensor(name=f"cap_contact_{pad}", type=mujoco.mjtSensor.mjSENS_CONTACT,
-                            objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=f"rh/robot0:pad_{pad}",
+                            objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"rh/robot0:touch_{pad}",
                             reftype=mujoco.mjtObj.mjOBJ_BODY, refname="cap", intprm=[1, 1, 1])
         scene.add_camera(spec, "ego", np.array([-0.25, 0.35, 0.5]) + [0, 0, top], np.array([0.02, -0.02, 0.1]) + [0, 0, top])
         scene.add_camera(spec, "third", np.array([0.25, 0.35, 0.5]) + [0, 0, top], np.array([-0.02, -0.02, 0.1]) + [0, 0, top])

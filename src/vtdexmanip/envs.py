@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 
 from .tasks.base import EnvConfig, VTDexEnv
-from .tasks.registry import TASKS, make_task
+from .tasks.registry import available_tasks, make_task
 
 
 class VTDexSingleEnv(gym.Env):
@@ -48,7 +48,7 @@ def make_vec(task: str = "bottle_cap", num_envs: int = 16, **kwargs) -> VTDexEnv
 
 
 def register_all() -> None:
-    for name, cls in TASKS.items():
+    for name, cls in available_tasks().items():
         if cls.gym_id not in gym.registry:
             gym.register(id=cls.gym_id, entry_point=VTDexSingleEnv, kwargs={"task": name},
                          vector_entry_point=_vector_entry(name), max_episode_steps=None)

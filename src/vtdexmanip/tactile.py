@@ -25,15 +25,17 @@ MASK_CHOICES = (None, "vis", "tac")
 
 
 def force_to_voltage(force):
-    """Glove voltage for a force in newtons (negative forces count as 0)."""
-    f = np.clip(np.asarray(force, dtype=np.float64), 0.0, None)
+    """Glove voltage for a force in newtons (negative forces count as 0; NaN stays NaN)."""
+    f = np.asarray(force, dtype=np.float64)
+    f = np.where(f < 0.0, 0.0, f)
     return CAL_A * np.power(f, CAL_B) + CAL_C
 
 
 def voltage_to_force(voltage):
-    """Inverse calibration; voltages at or below the zero-force offset give 0 N."""
+    """Inverse calibration; voltages at or below the zero-force offset give 0 N (NaN stays NaN)."""
     u = np.asarray(voltage, dtype=np.float64)
-    return np.power(np.clip(u - CAL_C, 0.0, None) / CAL_A, 1.0 / CAL_B)
+    f = np.power(np.where(u > CAL_C, u - CAL_C, 0.0) / CAL_A, 1.0 / CAL_B)
+    return np.where(np.isnan(u), np.nan, f)
 
 
 @dataclass

@@ -57,31 +57,8 @@ __all__ = [
 # --------------------------------------------------------------------------------------
 # Glove calibration: U = A * F**B + C   (U in volts, F in newtons)
 # --------------------------------------------------------------------------------------
-CAL_A = 0.7216
-CAL_B = 0.5025
-CAL_C = 0.0398
-
-
-def force_to_voltage(force: Any) -> np.ndarray:
-    """Sensor voltage for a normal force (vectorised).
-
-    Negative forces are treated as zero force (giving the offset voltage
-    ``CAL_C``); NaN stays NaN.
-    """
-    f = np.asarray(force, dtype=np.float64)
-    f = np.where(f < 0.0, 0.0, f)
-    return CAL_A * np.power(f, CAL_B) + CAL_C
-
-
-def voltage_to_force(voltage: Any) -> np.ndarray:
-    """Inverse of :func:`force_to_voltage` (vectorised).
-
-    Voltages at or below the offset ``CAL_C`` map to a force of 0; NaN stays NaN.
-    """
-    u = np.asarray(voltage, dtype=np.float64)
-    excess = np.where(u > CAL_C, u - CAL_C, 0.0)  # NaN compares False -> handled below
-    f = np.power(excess / CAL_A, 1.0 / CAL_B)
-    return np.where(np.isnan(u), np.nan, f)
+# The glove calibration lives with the tactile model; re-exported here for dataset code.
+from ..tactile import CAL_A, CAL_B, CAL_C, force_to_voltage, voltage_to_force  # noqa: E402
 
 
 # --------------------------------------------------------------------------------------

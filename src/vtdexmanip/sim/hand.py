@@ -145,6 +145,12 @@ def hand_spec(with_pads: bool = True) -> mujoco.MjSpec:
         if geom.classname.name == "robot0:D_Vizual":
             geom.rgba = HAND_RGBA
             geom.material = ""
+    # a camera on the forearm, palmar side, looking along the hand at the fingers
+    from .scene import look_at_quat
+
+    eye, target = np.array([0.0, -0.13, 0.20]), np.array([0.0, -0.03, 0.40])
+    spec.body("robot0:forearm").add_camera(name="robot0:arm", pos=list(eye), fovy=60.0,
+                                           quat=list(look_at_quat(eye, target, up=(0.0, 1.0, 0.0))))
     for body in FINGERTIP_BODIES:  # the benchmark's tip point: body origin + 2 cm along local z
         spec.body("robot0:" + body).add_site(name=f"robot0:tip_{body}", pos=[0, 0, 0.02], size=[0.003] * 3, group=5)
     if with_pads:

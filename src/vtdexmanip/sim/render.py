@@ -21,6 +21,15 @@ def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Rend
     return renderer
 
 
+def resolve_camera(model: mujoco.MjModel, camera: str) -> str:
+    """Scene camera names: ``ego`` and ``third`` are world cameras, ``arm`` the first hand's forearm camera."""
+    if camera == "arm":
+        for i in range(model.ncam):
+            if model.camera(i).name.endswith("robot0:arm"):
+                return model.camera(i).name
+    return camera
+
+
 def render(model, data, camera: str, size: int = 224, geomgroups: tuple[int, ...] = (0, 1, 2)) -> np.ndarray:
     renderer = make_renderer(model, size, size)
     option = mujoco.MjvOption()
@@ -28,7 +37,7 @@ def render(model, data, camera: str, size: int = 224, geomgroups: tuple[int, ...
     for g in geomgroups:
         option.geomgroup[g] = 1
     try:
-        cam = model.camera(camera).id
+        cam = model.camera(resolve_camera(model, camera)).id
     except KeyError as err:
         names = [model.camera(i).name for i in range(model.ncam)]
         raise ValueError(f"unknown camera {camera!r}; this scene has {names}") from err

@@ -1,0 +1,69 @@
+"""Regenerate the committed figures: docs/tactile_layout.png and docs/tasks/bottle_cap.png.
+
+    python scripts/make_figures.py
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+import vtdexmanip  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+import mujoco
+from vtdexmanip.sim import hand
+from vtdexmanip.sim.render import make_renderer, render_task_image
+from vtdexmanip.sim.scene import look_at_quat
+
+DOCS = os.path.join(os.path.dirname(__file__), "..", "docs")
+
+
+def tactile_layout(out: str, size: int = 720) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_light(type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=[0, -1, 1], dir=[0, 1, -0.3],
+                             diffuse=[0.8, 0.8, 0.8], ambient=[0.35, 0.35, 0.35])
+    hand.attach_hand(spec, "rh/", [0, 0, 0], [1, 0, 0, 0], mocap=False)
+    # look at the palmar side (local -y) from in front of the palm
+    eye, target = np.array([0.03, -0.42, 0.37]), np.array([0.03, 0.0, 0.37])
+    spec.worldbody.add_camera(name="palm_view", pos=list(eye), quat=list(look_at_quat(eye, target)), fovy=40)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    renderer = make_renderer(model, size, size)
+    renderer.update_scene(data, camera="palm_view")
+    img = renderer.render()
+    # project the pad centres into the image
+    cam = model.camera("palm_view").id
+    R = data.cam_xmat[cam].reshape(3, 3)
+    f = 0.5 * size / np.tan(np.deg2rad(model.cam_fovy[cam]) / 2)
+    fig, ax = plt.subplots(figsize=(7.5, 7.5), dpi=100)
+    ax.imshow(img)
+    for i, name in enumerate(hand.PAD_NAMES):
+        p = data.geom_xpos[model.geom("rh/robot0:pad_" + name).id]
+        local = R.T @ (p - data.cam_xpos[cam])
+        u = size / 2 + f * local[0] / -local[2]
+        v = size / 2 - f * local[1] / -local[2]
+        ax.annotate(f"{i}", (u, v), color="yellow", fontsize=11, weight="bold", ha="center", va="center",
+                    bbox=dict(boxstyle="circle,pad=0.15", fc="black", alpha=0.6))
+    lines = [f"{i:2d} {n}" for i, n in enumerate(hand.PAD_NAMES)]
+    ax.text(1.02, 0.5, "\n".join(lines), transform=ax.transAxes, fontsize=9, family="monospace", va="center")
+    ax.set_title("20 tactile pads (red), observation index = glove 4x5 grid row-major")
+    ax.axis("off")
+    fig.savefig(out, bbox_inches="tight")
+    plt.close(fig)
+
+
+def main() -> None:
+    os.makedirs(os.path.join(DOCS, "tasks"), exist_ok=True)
+    tactile_layout(os.path.join(DOCS, "tactile_layout.png"))
+    render_task_image("bottle_cap", os.path.join(DOCS, "tasks", "bottle_cap.png"), camera="ego", size=480)
+    print("written docs/tactile_layout.png, docs/tasks/bottle_cap.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -7,7 +7,6 @@ import os
 import numpy as np
 import torch
 
-from ..models.methods import get_method
 from .adapter import RslRlVecEnv
 from .train import Trainer, atomic_write_json, load_checkpoint, make_env, run_config_from_dir
 
@@ -25,7 +24,6 @@ def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: i
         raise ValueError("episodes must be >= 1")
     cfg = run_config_from_dir(run_dir)
     state = load_checkpoint(checkpoint or run_dir)
-    method = get_method(cfg.method)
     trainer = Trainer(cfg, quiet=True)  # builds the same policy architecture
     trainer.alg.load(state["alg"], None, strict=True)
     policy = trainer.alg.get_policy()
@@ -38,7 +36,7 @@ def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: i
         n_env = num_envs or max(len(names), min(64, len(names) * episodes))
         n_env = int(np.ceil(n_env / len(names)) * len(names))  # the same number of envs per object
         env = make_env(cfg.task, n_env, seed, sp, cfg.nthread, cfg.tactile)
-        vec = RslRlVecEnv(env, groups=method.obs_groups)
+        vec = RslRlVecEnv(env, groups=trainer.groups)
         obs = vec.get_observations()
         counts = np.zeros(len(names), dtype=int)
         succ = np.zeros(len(names), dtype=int)

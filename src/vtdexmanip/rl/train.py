@@ -69,6 +69,10 @@ class RunConfig:
     out: str | None = None
     max_minutes: float | None = None
     """Stop (with a checkpoint) once this much wall time has passed; resume continues."""
+    privileged: bool = True
+    """For tasks whose original actor saw privileged state (hand-over): keep feeding it."""
+    objects: tuple[str, ...] | None = None
+    """Train on these objects (names or user mesh paths) instead of the seen split."""
 
     def resolved_preset(self) -> PPOPreset:
         if self.preset not in PRESETS:
@@ -121,7 +125,14 @@ def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthr
     return VTDexEnv(task, cfg)
 
 
-def rsl_train_cfg(preset: PPOPreset, method_name: str) -> dict:
+def policy_groups(method_name: str, task_cls, privileged: bool = True) -> list[str]:
+    groups = list(get_method(method_name).obs_groups)
+    if privileged and getattr(task_cls, "actor_privileged", False):
+        groups.append("privileged")
+    return groups
+
+
+def rsl_train_cfg(preset: PPOPreset, method_name: str, groups: list[str] | None = None) -> dict:
     from rsl_rl.algorithms import PPO
     from rsl_rl.models import MLPModel
     from rsl_rl.modules.distribution import GaussianDistribution
@@ -132,7 +143,7 @@ def rsl_train_cfg(preset: PPOPreset, method_name: str) -> dict:
     return {
         "num_steps_per_env": preset.num_steps_per_env,
         "save_interval": preset.save_interval,
-        "obs_groups": {"actor": list(method.obs_groups), "critic": list(method.obs_groups)},
+        "obs_groups": {"actor": list(groups or method.obs_groups), "critic": list(groups or method.obs_groups)},
         "actor": {**common, "distribution_cfg": {"class_name": GaussianDistribution, "init_std": preset.init_std,
                                                  "std_type": "log"}},
         "critic": dict(common),
@@ -161,12 +172,13 @@ class Trainer:
         os.makedirs(self.ckpt_dir, exist_ok=True)
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
-        self.env = make_env(config.task, self.preset.num_envs, config.seed, "seen", config.nthread, config.tactile)
-        method = get_method(config.method)
-        self.vec = RslRlVecEnv(self.env, groups=method.obs_groups)
+        self.env = make_env(config.task, self.preset.num_envs, config.seed, "seen", config.nthread, config.tactile,
+                            objects=config.objects)
+        self.groups = policy_groups(config.method, type(self.env.task), config.privileged)
+        self.vec = RslRlVecEnv(self.env, groups=self.groups)
         from rsl_rl.algorithms import PPO
 
-        self.train_cfg = rsl_train_cfg(self.preset, config.method)
+        self.train_cfg = rsl_train_cfg(self.preset, config.method, self.groups)
         self.alg = PPO.construct_algorithm(self.vec.get_observations(), self.vec, self.train_cfg, "cpu")
         self.iteration = 0
         self.quiet = quiet

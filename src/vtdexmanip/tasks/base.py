@@ -55,6 +55,8 @@ class Task:
     hand_prefixes: ClassVar[tuple[str, ...]] = ("rh/",)
     tactile_hand: ClassVar[str] = "rh/"
     progress_label: ClassVar[str] = "progress"
+    actor_privileged: ClassVar[bool] = False
+    """True where the original benchmark fed privileged state to the actor (hand-over); runs may turn it off."""
 
     def __init__(self, config: Any = None):
         self.config = config if config is not None else self.default_config()
@@ -95,6 +97,14 @@ class Task:
     def object_names(self, split: str) -> list[str]:
         return [o.name for o in self.objects(split)]
 
+    def user_object(self, path: str):
+        """An object of this task's family built around a user mesh / MJCF file (see `sim/user_objects.py`)."""
+        raise NotImplementedError(f"task {self.name!r} does not accept user objects yet")
+
+
+def is_user_object_path(name: str) -> bool:
+    return name.lower().endswith((".obj", ".stl", ".xml"))
+
 
 class VTDexEnv(VectorEnv):
     """N envs of one task, stepped together; a `gymnasium.vector.VectorEnv`.
@@ -122,10 +132,11 @@ class VTDexEnv(VectorEnv):
         objects = list(task.objects(cfg.split))
         if cfg.objects:
             by_name = {o.name: o for split in ("seen", "unseen") for o in task.objects(split)}
-            unknown = [n for n in cfg.objects if n not in by_name]
+            unknown = [n for n in cfg.objects if n not in by_name and not is_user_object_path(n)]
             if unknown:
-                raise ValueError(f"unknown {task.name} object(s) {unknown}; known: {sorted(by_name)}")
-            objects = [by_name[n] for n in cfg.objects]
+                raise ValueError(f"unknown {task.name} object(s) {unknown}; known: {sorted(by_name)} "
+                                 "or a path to an .obj / .stl mesh or an .xml MJCF fragment")
+            objects = [by_name[n] if n in by_name else task.user_object(n) for n in cfg.objects]
         self.objects = objects
         self.object_index = np.arange(self.num_envs) % len(objects)
         self.object_models = [task.build_spec(o, cfg).compile() for o in objects]

@@ -157,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=int, default=480)
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_view)
+    from .data.cli import register as _reg_data; _reg_data(sub)  # noqa: E702
+    from .pretrain.cli import register as _reg_pretrain; _reg_pretrain(sub)  # noqa: E702
     return parser
 
 

@@ -43,6 +43,11 @@ class EnvConfig:
     """Physics steps per policy step: timestep x substeps = 1/60 s, the benchmark's rate."""
     tactile: TactileConfig = field(default_factory=TactileConfig)
     reset_noise: bool = True
+    camera: str | None = None
+    """None: no images (state-only methods never pay for rendering); else "ego", "arm" or "third"."""
+    image_size: int = 224
+    render_workers: int = 0
+    """0 renders in this process; k > 0 spreads rendering over k worker processes (one GL context each)."""
 
 
 class Task:
@@ -158,12 +163,20 @@ class VTDexEnv(VectorEnv):
         self.sim.forward()
         self.privileged_dim = int(task.privileged(self).shape[1])
 
+        self.renderer = None
+        if cfg.camera is not None and cfg.tactile.mask != "vis":
+            from ..sim.render import BatchRenderer
+
+            self.renderer = BatchRenderer(self.object_models, self.object_index, cfg.camera, cfg.image_size,
+                                          workers=cfg.render_workers)
         obs_space = {
             "proprio": gym.spaces.Box(-PROPRIO_CLIP, PROPRIO_CLIP, (self.proprio_dim,), np.float32),
             "tactile": gym.spaces.Box(0.0, 1.0, (NUM_PADS,), np.float32),
             "tactile_force": gym.spaces.Box(0.0, np.inf, (NUM_PADS,), np.float32),
             "privileged": gym.spaces.Box(-np.inf, np.inf, (self.privileged_dim,), np.float32),
         }
+        if cfg.camera is not None:
+            obs_space["image"] = gym.spaces.Box(0, 255, (cfg.image_size, cfg.image_size, 3), np.uint8)
         self.single_observation_space = gym.spaces.Dict(obs_space)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (self.num_actions,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -257,6 +270,9 @@ class VTDexEnv(VectorEnv):
         return self._copy_obs(obs), reward.astype(np.float32), terminated, truncated, info
 
     def close_extras(self, **kwargs):
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
         self.sim = None
 
     # -- internals ------------------------------------------------------------------------------
@@ -344,12 +360,30 @@ class VTDexEnv(VectorEnv):
         force = self.touch_forces()
         bits = self.tactile_model.bits(force[sel], ids=ids)
         priv = self.task.privileged(self)[sel]
-        return {
+        out = {
             "proprio": proprio.astype(np.float32),
             "tactile": bits.astype(np.float32),
             "tactile_force": force[sel].astype(np.float32),
             "privileged": priv.astype(np.float32),
         }
+        if self.cfg.camera is not None:
+            out["image"] = self.images(ids)
+        return out
+
+    def images(self, ids=None) -> np.ndarray:
+        """uint8 (n, H, W, 3) images of the current state (zeros when vision is masked)."""
+        n = self.num_envs if ids is None else len(ids)
+        if self.renderer is None:  # masked vision: the benchmark feeds zeros and skips the camera
+            return np.zeros((n, self.cfg.image_size, self.cfg.image_size, 3), np.uint8)
+        mp = self.sim.mocap_pos if self.sim.mocap_pos is not None else None
+        mq = self.sim.mocap_quat if self.sim.mocap_quat is not None else None
+        return self.renderer.render(self.sim.qpos, mp, mq, ids).copy()
+
+    def segmentation(self, i: int = 0) -> np.ndarray:
+        """(H, W) class map of env i from the env's camera: 0 background, 1 hand, 2 object."""
+        if self.renderer is None:
+            raise ValueError("segmentation needs an env with a camera (EnvConfig.camera) and unmasked vision")
+        return self.renderer.segmentation(self.sim.qpos, self.sim.mocap_pos, self.sim.mocap_quat, i)
 
     @staticmethod
     def _copy_obs(obs):

@@ -1,0 +1,409 @@
+"""User-supplied objects: a triangle mesh (.obj / .stl) or an MJCF fragment (.xml) as a task's object.
+
+`load_user_object` reads and checks the file once and returns a `UserObject`; the task then
+calls `UserObject.add_geoms(body, prefix)` to put the object's geoms on its (free) object body.
+
+Checks (each failure is a `ValueError` that names the file and says how to fix it):
+
+* the file exists and has a supported extension (.obj, .stl ASCII or binary, .xml);
+* a mesh has faces, finite vertices, and is closed and manifold: after welding coincident
+  vertices every edge belongs to exactly two triangles (MuJoCo collides a mesh as its convex
+  hull, but its mass and inertia come from the enclosed volume, which needs a closed surface);
+* an MJCF fragment compiles on its own, has at least one geom and no joints (it must be one
+  rigid object);
+* the object's largest extent after scaling lies in [5 mm, 0.5 m]; outside that range the file's
+  units are almost certainly not metres, and the message suggests a scale factor.
+
+The mesh readers are small numpy parsers (no extra dependency). Mesh vertices are re-centred on
+their bounding-box centre, so the object's body origin is the middle of its bounding box;
+an MJCF fragment is shifted the same way when it is attached. Without an explicit mass, a mesh
+gets the mass of its enclosed volume at `DEFAULT_DENSITY` and a fragment keeps its own masses.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+MESH_EXTENSIONS = (".obj", ".stl")
+MJCF_EXTENSIONS = (".xml",)
+MIN_EXTENT = 0.005  # m
+MAX_EXTENT = 0.5  # m
+DEFAULT_DENSITY = 500.0  # kg/m^3, a typical household object (plastic shells, wood, food)
+DEFAULT_RGBA = (0.8, 0.8, 0.0, 1.0)  # the benchmark's object colour
+TARGET_EXTENT = 0.08  # m, what a suggested scale aims for
+
+
+@dataclass(frozen=True)
+class UserObject:
+    """A checked user object. Lengths in metres after scaling, mass in kg."""
+
+    name: str
+    path: str
+    kind: str  # "mesh" or "mjcf"
+    scale: float
+    mass: float
+    rgba: tuple[float, float, float, float] | None
+    bounds: tuple[tuple[float, float, float], tuple[float, float, float]]
+    """(lo, hi) corners of the object's bounding box in its body frame (centred: lo = -hi)."""
+    vertices: np.ndarray | None = field(default=None, compare=False, repr=False)
+    """(V, 3) welded, scaled, centred vertices of a mesh; None for an MJCF fragment."""
+    faces: np.ndarray | None = field(default=None, compare=False, repr=False)
+    """(F, 3) triangle indices of a mesh; None for an MJCF fragment."""
+    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Bounding-box centre in the file's own (scaled) frame; the geometry is shifted by -center."""
+
+    @property
+    def half_extents(self) -> np.ndarray:
+        return 0.5 * (np.asarray(self.bounds[1]) - np.asarray(self.bounds[0]))
+
+    @property
+    def extent(self) -> float:
+        return float(2.0 * self.half_extents.max())
+
+    def add_geoms(self, body: mujoco.MjsBody, name_prefix: str, **geom_kwargs) -> list[str]:
+        """Add this object's geoms to `body` (of any spec); returns the new geoms' names.
+
+        The geometry is built in a small spec of its own and attached to `body` through a frame,
+        which copies mesh assets into `body`'s spec (with `name_prefix`), so the caller does not
+        need the owning spec. `geom_kwargs` (e.g. friction, condim, contype) are set on every geom.
+        """
+        if self.kind == "mesh":
+            child = mujoco.MjSpec()
+            child.add_mesh(name="mesh", uservert=self.vertices.astype(float).ravel().tolist(),
+                           userface=self.faces.astype(int).ravel().tolist())
+            frame = child.worldbody.add_frame()
+            geom = child.worldbody.add_geom(name="mesh", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="mesh",
+                                            mass=self.mass, rgba=list(self.rgba or DEFAULT_RGBA))
+            geom.set_frame(frame)
+            geoms = [geom]
+        else:
+            child, geoms = _fragment_spec(self.path, self.scale)
+            _set_fragment_mass(self.path, child, geoms, self.mass)
+            frame = _gather_in_frame(child, [-c for c in self.center])
+            if self.rgba is not None:
+                for geom in geoms:
+                    geom.rgba = list(self.rgba)
+        for geom in geoms:
+            for key, value in geom_kwargs.items():
+                setattr(geom, key, value)
+        names = [geom.name for geom in geoms]
+        body.attach_frame(frame, name_prefix, "")
+        return [name_prefix + n for n in names]
+
+
+# -- loading ---------------------------------------------------------------------------------------
+def load_user_object(path: str, scale: float = 1.0, mass: float | None = None,
+                     rgba: tuple[float, float, float, float] | None = None) -> UserObject:
+    """Read and check a user object file; see the module docstring for the checks."""
+    path = os.path.abspath(os.path.expanduser(str(path)))
+    if not os.path.isfile(path):
+        raise ValueError(f"user object {path}: file not found; pass the path of an existing .obj, .stl or .xml file")
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in MESH_EXTENSIONS + MJCF_EXTENSIONS:
+        raise ValueError(f"user object {path}: unsupported file type {ext or '(none)'!r}; export it as a "
+                         "triangle mesh (.obj or .stl) or write an MJCF fragment (.xml)")
+    if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+        raise ValueError(f"user object {path}: scale must be a positive number, got {scale!r}")
+    if mass is not None and not (math.isfinite(mass) and mass > 0):
+        raise ValueError(f"user object {path}: mass must be a positive number of kg, got {mass!r}")
+    if rgba is not None:
+        rgba = tuple(float(c) for c in rgba)
+        if len(rgba) != 4:
+            raise ValueError(f"user object {path}: rgba needs 4 values, got {rgba!r}")
+    name = os.path.splitext(os.path.basename(path))[0]
+    if ext in MESH_EXTENSIONS:
+        return _load_mesh(path, name, float(scale), mass, rgba)
+    return _load_fragment(path, name, float(scale), mass, rgba)
+
+
+def _load_mesh(path, name, scale, mass, rgba) -> UserObject:
+    try:
+        verts, faces = read_obj(path) if path.lower().endswith(".obj") else read_stl(path)
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"user object {path}: could not read the file ({err}); re-export it as a text OBJ "
+                         "or an ASCII/binary STL") from err
+    if len(faces) == 0:
+        raise ValueError(f"user object {path}: the mesh has no faces (empty file or only points/lines); "
+                         "export a closed triangle mesh with its faces")
+    if not np.isfinite(verts).all():
+        raise ValueError(f"user object {path}: the mesh has non-finite vertex coordinates (NaN or inf); "
+                         "repair or re-export the mesh")
+    verts = verts * scale
+    verts, faces = weld(verts, faces)
+    if len(faces) == 0:
+        raise ValueError(f"user object {path}: every face of the mesh is degenerate (zero area); "
+                         "export a closed triangle mesh")
+    _check_size(path, verts.max(axis=0) - verts.min(axis=0), scale)
+    _check_closed(path, faces)
+    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    center = 0.5 * (lo + hi)
+    verts = verts - center
+    volume = abs(mesh_volume(verts, faces))
+    if volume <= 0:
+        raise ValueError(f"user object {path}: the mesh encloses no volume (it is flat); "
+                         "export a solid, closed mesh")
+    if mass is None:
+        mass = DEFAULT_DENSITY * volume
+    half = 0.5 * (hi - lo)
+    return UserObject(name=name, path=path, kind="mesh", scale=scale, mass=float(mass), rgba=rgba,
+                      bounds=(_floats(-half), _floats(half)), vertices=verts, faces=faces, center=_floats(center))
+
+
+def _load_fragment(path, name, scale, mass, rgba) -> UserObject:
+    spec, geoms = _fragment_spec(path, scale)
+    model = _rigid_model(path, spec.copy())
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    lo, hi = _geom_bounds(model, data)
+    _check_size(path, hi - lo, scale)
+    own_mass = float(model.body_subtreemass[1])
+    if mass is None:
+        if own_mass <= 0:
+            raise ValueError(f"user object {path}: the fragment has no mass; give its geoms a mass or density, "
+                             "or pass mass=")
+        mass = own_mass
+    center = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo)
+    return UserObject(name=name, path=path, kind="mjcf", scale=scale, mass=float(mass), rgba=rgba,
+                      bounds=(_floats(-half), _floats(half)), center=_floats(center))
+
+
+def _floats(v) -> tuple[float, ...]:
+    return tuple(float(x) for x in v)
+
+
+# -- mesh readers ------------------------------------------------------------------------------------
+def read_obj(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) and triangles (F, 3) of a Wavefront OBJ; polygons are fan-triangulated."""
+    verts, faces = [], []
+    with open(path, "r", encoding="utf-8", errors="strict") as fh:
+        for lineno, line in enumerate(fh, 1):
+            parts = line.split()
+            if not parts:
+                continue
+            if parts[0] == "v":
+                try:
+                    verts.append([float(x) for x in parts[1:4]])
+                except ValueError as err:
+                    raise ValueError(f"user object {path}: line {lineno}: bad vertex {line.strip()!r}") from err
+                if len(verts[-1]) != 3:
+                    raise ValueError(f"user object {path}: line {lineno}: a vertex needs 3 coordinates")
+            elif parts[0] == "f":
+                try:
+                    idx = [int(tok.split("/")[0]) for tok in parts[1:]]
+                except ValueError as err:
+                    raise ValueError(f"user object {path}: line {lineno}: bad face {line.strip()!r}") from err
+                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]  # 1-based, negatives count back
+                if len(idx) < 3 or any(i < 0 or i >= len(verts) for i in idx):
+                    raise ValueError(f"user object {path}: line {lineno}: face refers to a missing vertex "
+                                     f"or has fewer than 3 corners: {line.strip()!r}")
+                faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+    return np.asarray(verts, dtype=float).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+
+
+def read_stl(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (3F, 3) and triangles (F, 3) of an ASCII or binary STL (vertices not yet welded)."""
+    with open(path, "rb") as fh:
+        raw = fh.read()
+    if len(raw) >= 84:
+        count = int(np.frombuffer(raw, dtype="<u4", count=1, offset=80)[0])
+        if len(raw) == 84 + 50 * count:  # binary; some binary files also start with "solid"
+            rec = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+            tris = np.frombuffer(raw, dtype=rec, count=count, offset=84)["v"].astype(float)
+            return tris.reshape(-1, 3), np.arange(3 * count, dtype=np.int64).reshape(-1, 3)
+    text = raw.decode("ascii", errors="replace")
+    if not text.lstrip().lower().startswith("solid") and text.strip():
+        raise ValueError(f"user object {path}: not an STL file (neither binary nor ASCII 'solid ...'); "
+                         "re-export it as STL")
+    coords = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        parts = line.split()
+        if parts and parts[0].lower() == "vertex":
+            try:
+                coords.append([float(x) for x in parts[1:4]])
+            except ValueError as err:
+                raise ValueError(f"user object {path}: line {lineno}: bad vertex {line.strip()!r}") from err
+    if len(coords) % 3:
+        raise ValueError(f"user object {path}: {len(coords)} vertices is not a whole number of triangles")
+    verts = np.asarray(coords, dtype=float).reshape(-1, 3)
+    return verts, np.arange(len(verts), dtype=np.int64).reshape(-1, 3)
+
+
+def weld(verts: np.ndarray, faces: np.ndarray, rel_tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices closer than `rel_tol` x the mesh size, drop unused vertices and degenerate faces."""
+    if len(verts) == 0:
+        return verts, faces
+    size = float(np.max(verts.max(axis=0) - verts.min(axis=0)))
+    tol = max(size, 1e-12) * rel_tol
+    keys = np.round((verts - verts.min(axis=0)) / tol).astype(np.int64)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    faces = inverse.reshape(-1)[faces]
+    ok = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    faces = faces[ok]
+    used = np.unique(faces)
+    remap = np.full(len(first), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return verts[first][used], remap[faces]
+
+
+def edge_face_counts(faces: np.ndarray) -> np.ndarray:
+    """How many triangles share each distinct undirected edge."""
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges.sort(axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return counts
+
+
+def mesh_volume(verts: np.ndarray, faces: np.ndarray) -> float:
+    """Signed enclosed volume (positive for outward-facing triangles)."""
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def _check_closed(path: str, faces: np.ndarray) -> None:
+    counts = edge_face_counts(faces)
+    open_edges = int((counts == 1).sum())
+    shared = int((counts > 2).sum())
+    if open_edges or shared:
+        what = []
+        if open_edges:
+            what.append(f"{open_edges} edge(s) belong to only one face (holes)")
+        if shared:
+            what.append(f"{shared} edge(s) are shared by more than two faces")
+        raise ValueError(f"user object {path}: the mesh is not closed and manifold: {' and '.join(what)}; "
+                         "repair it (fill holes, merge duplicate vertices, remove internal faces, e.g. with "
+                         "Blender's 3D-Print toolbox or MeshLab) and export it again")
+
+
+def _check_size(path: str, extent: np.ndarray, scale: float) -> None:
+    largest = float(np.max(extent))
+    if MIN_EXTENT <= largest <= MAX_EXTENT:
+        return
+    if largest <= 0:
+        raise ValueError(f"user object {path}: the object has zero size; export a solid object")
+    suggest = scale * 10.0 ** round(math.log10(TARGET_EXTENT / largest))
+    raise ValueError(
+        f"user object {path}: its largest extent is {_length(largest)} after scale {scale:g}, outside the "
+        f"allowed {MIN_EXTENT * 1000:g} mm - {MAX_EXTENT:g} m (the file's units are probably not metres); "
+        f"load it with a scale (--scale / scale=) of {suggest:g}, which makes it {_length(largest * suggest / scale)}")
+
+
+def _length(x: float) -> str:
+    return f"{x * 1000:.3g} mm" if x < 0.1 else f"{x:.3g} m"
+
+
+# -- MJCF fragments ------------------------------------------------------------------------------------
+def _fragment_spec(path: str, scale: float) -> tuple[mujoco.MjSpec, list]:
+    """The fragment as a spec, scaled, with absolute asset paths and named geoms."""
+    try:
+        spec = mujoco.MjSpec.from_file(path)
+    except Exception as err:  # MuJoCo raises ValueError with the XML error
+        raise ValueError(f"user object {path}: not a valid MJCF file ({err}); an object fragment is "
+                         "<mujoco><worldbody> with geoms (and optionally rigid bodies) </worldbody></mujoco>") from err
+    base = os.path.dirname(path)
+    for items, attr in ((spec.meshes, "meshdir"), (spec.textures, "texturedir")):
+        folder = getattr(spec, attr) or ""
+        for item in items:
+            if item.file and not os.path.isabs(item.file):
+                item.file = os.path.normpath(os.path.join(base, folder, item.file))
+    spec.meshdir = ""
+    spec.texturedir = ""
+    if spec.joints:
+        raise ValueError(f"user object {path}: the fragment has joints ({', '.join(j.name or '?' for j in spec.joints)}); "
+                         "a user object must be one rigid object: remove the joints (the task adds a free joint)")
+    geoms = list(spec.geoms)
+    if not geoms:
+        raise ValueError(f"user object {path}: the fragment has no geoms; put the object's geoms in its <worldbody>")
+    for k, geom in enumerate(geoms):
+        if not geom.name:
+            geom.name = f"geom{k}"
+    if scale != 1.0:
+        for body in spec.bodies:
+            if body is not spec.worldbody:
+                body.pos = np.asarray(body.pos) * scale
+                if body.explicitinertial:
+                    body.ipos = np.asarray(body.ipos) * scale
+                    body.mass = body.mass * scale ** 3
+                    body.inertia = np.asarray(body.inertia) * scale ** 5
+        for frame in spec.frames:
+            frame.pos = np.asarray(frame.pos) * scale
+        for geom in geoms:
+            geom.pos = np.asarray(geom.pos) * scale
+            if not np.isnan(geom.fromto[0]):
+                geom.fromto = np.asarray(geom.fromto) * scale
+            if geom.type != mujoco.mjtGeom.mjGEOM_MESH:
+                geom.size = np.asarray(geom.size) * scale
+            if not np.isnan(geom.mass):
+                geom.mass = geom.mass * scale ** 3
+        for site in spec.sites:
+            site.pos = np.asarray(site.pos) * scale
+            site.size = np.asarray(site.size) * scale
+        for mesh in spec.meshes:
+            mesh.scale = np.asarray(mesh.scale) * scale
+    return spec, geoms
+
+
+def _gather_in_frame(spec: mujoco.MjSpec, pos) -> mujoco.MjsFrame:
+    """Put everything at the top of the fragment's worldbody into one new frame at `pos`."""
+    frame = spec.worldbody.add_frame(pos=list(pos))
+    for item in list(spec.worldbody.geoms) + list(spec.worldbody.bodies) + list(spec.worldbody.frames):
+        if item is frame or item.frame is not None:
+            continue  # inside a fragment frame, which itself moves with `frame`
+        item.set_frame(frame)
+    return frame
+
+
+def _rigid_model(path: str, spec: mujoco.MjSpec) -> mujoco.MjModel:
+    """The fragment compiled as one body (its worldbody geoms count towards the mass)."""
+    wrapper = mujoco.MjSpec()
+    root = wrapper.worldbody.add_body(name="root")
+    root.attach_frame(_gather_in_frame(spec, [0, 0, 0]), "fragment_", "")
+    return _compile_fragment(path, wrapper)
+
+
+def _set_fragment_mass(path: str, spec: mujoco.MjSpec, geoms: list, mass: float) -> None:
+    """Scale the fragment's densities / masses so that its total mass is `mass`."""
+    own = float(_rigid_model(path, spec.copy()).body_subtreemass[1])
+    if own <= 0:
+        raise ValueError(f"user object {path}: the fragment has no mass to rescale; give its geoms a density")
+    k = mass / own
+    if abs(k - 1.0) < 1e-12:
+        return
+    for geom in geoms:
+        if np.isnan(geom.mass):
+            geom.density = geom.density * k
+        else:
+            geom.mass = geom.mass * k
+    for body in spec.bodies:
+        if body is not spec.worldbody and body.explicitinertial:
+            body.mass = body.mass * k
+            body.inertia = np.asarray(body.inertia) * k
+
+
+def _compile_fragment(path: str, spec: mujoco.MjSpec) -> mujoco.MjModel:
+    try:
+        return spec.compile()
+    except Exception as err:
+        raise ValueError(f"user object {path}: the fragment does not compile ({err}); fix the MJCF "
+                         "(missing mesh files are looked up relative to the fragment's folder)") from err
+
+
+def _geom_bounds(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for g in range(model.ngeom):
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:
+            continue
+        rot = data.geom_xmat[g].reshape(3, 3)
+        center = data.geom_xpos[g] + rot @ model.geom_aabb[g, :3]
+        half = np.abs(rot) @ model.geom_aabb[g, 3:]
+        lo, hi = np.minimum(lo, center - half), np.maximum(hi, center + half)
+    return lo, hi
+
+
+__all__ = ["UserObject", "load_user_object", "read_obj", "read_stl", "weld", "edge_face_counts", "mesh_volume",
+           "DEFAULT_DENSITY", "MIN_EXTENT", "MAX_EXTENT"]

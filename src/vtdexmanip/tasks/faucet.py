@@ -1,0 +1,292 @@
+"""Faucet Screwing: turn a faucet's handle one full turn clockwise (seen from above).
+
+The handle sits on a vertical hinge whose axis points down (0, 0, -1), so the joint angle
+theta grows when the handle turns clockwise seen from above. Reward (benchmark weights
+[0.5, 1, 0.5, 0], no touch gate) per step, each term logged on its own:
+    angle        0.5 * min(theta, 7)
+    velocity     1.0 * clamp(dtheta, -10, 10)
+    tip_height   0.5 * exp(-10 * sum_tips |z_grip - z_tip|)
+    success      5 while success is latched
+z_grip is the height of the handle's arms. Success: theta > 6 rad (latched). Termination:
+theta > 6.15 rad; timeout at 500 steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ..sim import scene
+from ..sim.faucets import NUM_ARMS, Faucet, faucets
+from ..sim.hand import PAD_NAMES, attach_hand, hand_names
+from .base import EnvConfig, Task, VTDexEnv
+
+CYLINDER = mujoco.mjtGeom.mjGEOM_CYLINDER
+CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
+BOX = mujoco.mjtGeom.mjGEOM_BOX
+HIDDEN_SIZE = 1e-4
+HIDDEN_GROUP = 3  # not drawn by the renderer's default groups (0, 1, 2)
+HIDDEN_COLLISION_BIT = 1 << 3
+"""Collision bit of hidden geom slots. MuJoCo leaves geoms with contype = conaffinity = 0 out of a
+body's bounding-volume tree, which changes the model's layout; a bit no other geom uses keeps them
+in the tree while nothing can collide with them (the only other hidden geoms share their body)."""
+
+
+@dataclass
+class FaucetConfig:
+    episode_length: int = 500
+    angle_weight: float = 0.5
+    angle_cap: float = 7.0
+    velocity_weight: float = 1.0
+    velocity_clip: float = 10.0
+    tip_weight: float = 0.5
+    action_weight: float = 0.0
+    success_bonus: float = 5.0
+    success_angle: float = 6.0
+    terminate_angle: float = 6.15
+    handle_damping: float = 0.1
+    handle_frictionloss: float = 0.5
+    """Dry friction of the hinge (N m); the original's PhysX DOF friction 0.5 taken as MuJoCo frictionloss."""
+    handle_friction: float = 1.0
+    palm_clearance: float = 0.02
+    """Palm surface height above the handle's top at the zero pose (m)."""
+    knuckle_offset: float = 0.0
+    """How far the index/middle knuckles sit behind the hub's rear edge (m); the hub's radius plus this
+    is their distance behind the hinge axis, so curled fingers land on the hub and the arms."""
+    hand_q_interval: float = 0.05
+    hand_v_interval: float = 0.1
+    hand_root_noise: float = 0.01
+
+
+# -- small geometry helpers (shared with the lever task) --------------------------------------------------
+def z_to(direction) -> list[float]:
+    """Quaternion (w, x, y, z) turning the local z axis onto `direction`."""
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    quat = np.zeros(4)
+    mujoco.mju_quatZ2Vec(quat, d)
+    return quat.tolist()
+
+
+def hide(geom: mujoco.MjsGeom) -> None:
+    """Make an unused geom slot inert: tiny, massless, no collisions, not drawn."""
+    geom.size = [HIDDEN_SIZE, HIDDEN_SIZE, HIDDEN_SIZE]
+    geom.contype = HIDDEN_COLLISION_BIT
+    geom.conaffinity = HIDDEN_COLLISION_BIT
+    geom.mass = 0.0
+    geom.density = 0.0
+    geom.rgba = [0, 0, 0, 0]
+    geom.group = HIDDEN_GROUP
+
+
+def quat_rotate_inverse(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
+    """Rotate (..., 3) vectors by the inverse of (..., 4) unit quaternions (w, x, y, z): world -> body frame."""
+    w, u = quat[..., :1], -quat[..., 1:]
+    t = 2.0 * np.cross(u, vec)
+    return vec + w * t + np.cross(u, t)
+
+
+def quat_rotate(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
+    """Rotate (..., 3) vectors by (..., 4) unit quaternions (w, x, y, z): body -> world frame."""
+    w, u = quat[..., :1], quat[..., 1:]
+    t = 2.0 * np.cross(u, vec)
+    return vec + w * t + np.cross(u, t)
+
+
+def mount_homes(env: VTDexEnv) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per-env home pose (pos (N, 3), quat (N, 4)) of each hand's mocap mount, read from each env's own model.
+
+    The hand's height follows the object, so the mounts differ between objects; `VTDexEnv` resets
+    every mount to the first model's pose, and `place_hands` puts each env's hand back over its object.
+    """
+    out = {}
+    for prefix in env.mocap_ids:
+        pos = np.array([m.body(prefix + "mount").pos for m in env.object_models])
+        quat = np.array([m.body(prefix + "mount").quat for m in env.object_models])
+        out[prefix] = (pos[env.object_index], quat[env.object_index])
+    return out
+
+
+def place_hands(env: VTDexEnv, ids: np.ndarray, homes: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    for prefix, mocap in env.mocap_ids.items():
+        pos, quat = homes[prefix]
+        env.sim.mocap_pos[ids, mocap] = pos[ids]
+        env.sim.mocap_quat[ids, mocap] = quat[ids]
+
+
+class FaucetTask(Task):
+    name = "faucet"
+    gym_id = "VTDex-Faucet-v0"
+    title = "Faucet Screwing"
+    episode_length = 500
+    progress_label = "max handle angle (rad)"
+
+    @classmethod
+    def default_config(cls) -> FaucetConfig:
+        return FaucetConfig()
+
+    def objects(self, split: str) -> tuple[Faucet, ...]:
+        return faucets(split)
+
+    # -- scene ------------------------------------------------------------------------------------
+    def build_spec(self, obj: Faucet, env_config: EnvConfig) -> mujoco.MjSpec:
+        cfg = self.config
+        spec = scene.new_scene(env_config.timestep)
+        scene.add_table(spec)
+        top = scene.TABLE_HEIGHT
+        self._add_tap(spec, obj, top)
+        self._add_handle(spec, obj, top)
+        spec.add_exclude(bodyname1="faucet", bodyname2="handle")  # the hub rests on the bonnet
+        pos, quat = scene.palm_down_mount((-(obj.hub_radius + cfg.knuckle_offset), 0.0), top + obj.handle_top + cfg.palm_clearance)
+        attach_hand(spec, "rh/", pos, quat)
+        for pad in PAD_NAMES:  # is there a contact with the handle inside pad i's sensing volume?
+            spec.add_sensor(name=f"handle_contact_{pad}", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                            objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"rh/robot0:touch_{pad}",
+                            reftype=mujoco.mjtObj.mjOBJ_BODY, refname="handle", intprm=[1, 1, 1])
+        ref = np.array([0.0, 0.0, top])
+        scene.add_camera(spec, "ego", np.array([0.4, -0.4, 0.5]) + ref, np.array([0.0, 0.0, 0.05]) + ref)
+        scene.add_camera(spec, "third", np.array([-0.05, 0.45, 0.45]) + ref, np.array([0.02, 0.0, 0.1]) + ref)
+        return spec
+
+    @staticmethod
+    def _add_tap(spec: mujoco.MjSpec, f: Faucet, top: float) -> None:
+        rgba = list(f.body_rgba)
+        friction = [1.0, 0.02, 0.001]
+        tap = spec.worldbody.add_body(name="faucet", pos=[0, 0, top])
+        tap.add_geom(name="faucet_base", type=CYLINDER, size=[f.base_radius, f.base_height / 2, 0],
+                     pos=[0, 0, f.base_height / 2], rgba=rgba, friction=friction)
+        bonnet_h = 0.6 * f.column_radius
+        column_h = f.column_height - bonnet_h - f.base_height
+        tap.add_geom(name="faucet_column", type=CYLINDER, size=[f.column_radius, column_h / 2, 0],
+                     pos=[0, 0, f.base_height + column_h / 2], rgba=rgba, friction=friction)
+        tap.add_geom(name="faucet_bonnet", type=CYLINDER, size=[1.15 * f.column_radius, bonnet_h / 2, 0],
+                     pos=[0, 0, f.column_height - bonnet_h / 2], rgba=rgba, friction=friction)
+        d = np.array([math.cos(f.spout_angle), math.sin(f.spout_angle), 0.0])
+        tap.add_geom(name="faucet_spout", type=CAPSULE, size=[f.spout_radius, f.spout_length / 2, 0],
+                     pos=(d * f.spout_length / 2 + [0, 0, f.spout_height]).tolist(), quat=z_to(d), rgba=rgba,
+                     friction=friction)
+        tip = d * f.spout_length + [0, 0, f.spout_height - f.outlet_length / 2]
+        tap.add_geom(name="faucet_outlet", type=CYLINDER, size=[0.8 * f.spout_radius, f.outlet_length / 2, 0],
+                     pos=tip.tolist(), rgba=rgba, friction=friction)
+
+    def _add_handle(self, spec: mujoco.MjSpec, f: Faucet, top: float) -> None:
+        cfg = self.config
+        rgba = list(f.handle_rgba)
+        friction = [cfg.handle_friction, 0.02, 0.001]
+        handle = spec.worldbody.add_body(name="handle", pos=[0, 0, top + f.column_height])
+        handle.add_joint(name="handle_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
+                         range=[0, 2 * math.pi], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                         damping=cfg.handle_damping, frictionloss=cfg.handle_frictionloss)
+        # masses split by volume so that the total is handle_mass and the inertia follows the shape
+        r0 = 0.5 * f.hub_radius  # arms start inside the hub
+        arm_half = 0.5 * (f.arm_length - f.arm_radius - r0)
+        hub_vol = math.pi * f.hub_radius ** 2 * f.hub_height
+        arm_vol = math.pi * f.arm_radius ** 2 * 2 * arm_half + 4.0 / 3.0 * math.pi * f.arm_radius ** 3
+        total = hub_vol + f.num_arms * arm_vol
+        handle.add_geom(name="handle_hub", type=CYLINDER, size=[f.hub_radius, f.hub_height / 2, 0],
+                        pos=[0, 0, f.hub_height / 2], rgba=rgba, mass=f.handle_mass * hub_vol / total,
+                        condim=4, friction=friction)
+        for i in range(NUM_ARMS):
+            a = f.arm_phase + i * math.pi / 2
+            d = np.array([math.cos(a), math.sin(a), 0.0])
+            geom = handle.add_geom(name=f"handle_arm{i}", type=CAPSULE, size=[f.arm_radius, arm_half, 0],
+                                   pos=(d * (r0 + arm_half) + [0, 0, f.arm_z]).tolist(), quat=z_to(d), rgba=rgba,
+                                   mass=f.handle_mass * arm_vol / total, condim=4, friction=friction)
+            if i >= f.num_arms:
+                hide(geom)
+                geom.pos = [0, 0, f.hub_height / 2]
+        # a visual stripe along arm 0 so a camera can see the handle turn
+        d = np.array([math.cos(f.arm_phase), math.sin(f.arm_phase), 0.0])
+        handle.add_geom(name="handle_mark", type=BOX, size=[0.4 * f.hub_radius, 0.0025, 0.0006],
+                        pos=(d * 0.45 * f.hub_radius + [0, 0, f.hub_height]).tolist(),
+                        quat=[math.cos(f.arm_phase / 2), 0, 0, math.sin(f.arm_phase / 2)], rgba=[1, 1, 1, 1],
+                        contype=0, conaffinity=0, mass=0, density=0)
+        handle.add_site(name="handle_grip", pos=[0, 0, f.arm_z], size=[0.004] * 3, group=5)
+
+    def setup(self, env: VTDexEnv) -> None:
+        m = env.model
+        joint = m.joint("handle_hinge")
+        self.handle_q, self.handle_d = int(joint.qposadr[0]), int(joint.dofadr[0])
+        self.contact_adr = np.array([m.sensor_adr[m.sensor(f"handle_contact_{p}").id] for p in PAD_NAMES])
+        self.grip_site = m.site("handle_grip").id
+        self.palm_body = m.body(hand_names(env.task.tactile_hand)["palm"]).id
+        self.mount_home = mount_homes(env)
+        self.grip_z = np.array([scene.TABLE_HEIGHT + env.objects[k].grip_height for k in env.object_index])
+
+    # -- state access -------------------------------------------------------------------------------
+    def handle_angle(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qpos[:, self.handle_q]
+
+    def handle_velocity(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qvel[:, self.handle_d]
+
+    def pads_on_handle(self, env: VTDexEnv) -> np.ndarray:
+        """(N, 20) bool: pad i has a contact with the handle (either geom order)."""
+        return env.sim["sensordata"][:, self.contact_adr] > 0
+
+    def grip_position(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim["site_xpos"][:, self.grip_site]
+
+    # -- reset --------------------------------------------------------------------------------------
+    def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
+        cfg = self.config
+        env.hand_state_reset(ids, cfg.hand_q_interval, cfg.hand_v_interval)
+        place_hands(env, ids, self.mount_home)
+        env.hand_root_noise(ids, cfg.hand_root_noise)
+        env.sim.qpos[ids, self.handle_q] = 0.0
+        env.sim.qvel[ids, self.handle_d] = 0.0
+
+    # -- reward, success, termination -----------------------------------------------------------------
+    def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:
+        cfg = self.config
+        theta, dtheta = self.handle_angle(env), self.handle_velocity(env)
+        return {
+            "angle": cfg.angle_weight * angle_term(theta, cfg.angle_cap),
+            "velocity": cfg.velocity_weight * velocity_term(dtheta, cfg.velocity_clip),
+            "tip_height": cfg.tip_weight * tip_height_term(env.tip_positions()[:, :, 2], self.grip_z),
+            "action": -cfg.action_weight * np.sum(env.last_actions.astype(np.float64) ** 2, axis=1),
+            "success": cfg.success_bonus * env.success_buf.astype(np.float64),
+        }
+
+    def success(self, env: VTDexEnv) -> np.ndarray:
+        return self.handle_angle(env) > self.config.success_angle
+
+    def terminated(self, env: VTDexEnv) -> np.ndarray:
+        return self.handle_angle(env) > self.config.terminate_angle
+
+    def progress(self, env: VTDexEnv) -> np.ndarray:
+        return self.handle_angle(env).copy()
+
+    def privileged(self, env: VTDexEnv) -> np.ndarray:
+        """theta, 0.2 dtheta, sin, cos, touching, grip point in the palm frame (3), tips - grip point (15)."""
+        theta, dtheta = self.handle_angle(env), self.handle_velocity(env)
+        grip = self.grip_position(env)
+        palm_pos = env.sim["xpos"][:, self.palm_body]
+        palm_quat = env.sim["xquat"][:, self.palm_body]
+        tips = env.tip_positions()
+        return np.concatenate([
+            theta[:, None], 0.2 * dtheta[:, None], np.sin(theta)[:, None], np.cos(theta)[:, None],
+            self.pads_on_handle(env).any(axis=1, keepdims=True).astype(np.float64),
+            quat_rotate_inverse(palm_quat, grip - palm_pos),
+            (tips - grip[:, None, :]).reshape(env.num_envs, -1),
+        ], axis=1)
+
+
+def angle_term(theta: np.ndarray, cap: float = 7.0) -> np.ndarray:
+    return np.minimum(theta, cap)
+
+
+def velocity_term(dtheta: np.ndarray, clip: float = 10.0) -> np.ndarray:
+    """Clamped handle velocity (no touch gate in this task)."""
+    return np.clip(dtheta, -clip, clip)
+
+
+def tip_height_term(tip_z: np.ndarray, target_z: np.ndarray) -> np.ndarray:
+    """exp(-10 * sum over the five tips of |target_z - tip_z|); tip_z (N, 5), target_z (N,)."""
+    return np.exp(-10.0 * np.sum(np.abs(target_z[:, None] - tip_z), axis=1))
+
+
+__all__ = ["FaucetConfig", "FaucetTask", "mount_homes", "place_hands", "angle_term", "velocity_term", "tip_height_term"]

@@ -1,0 +1,667 @@
+"""Bimanual Hand-over: one palm-up Shadow Hand throws an object, the other catches it.
+
+Scene (no table; world z up, metres). Both hands are palm-up with their fingers pointing at
+each other; their mounts are 1 m apart on the y axis:
+
+    giver     mount (0,  0, 0.49), fingers toward -y, thumb toward -x
+    receiver  mount (0, -1, 0.49), the giver's pose turned by pi about z (fingers +y, thumb +x)
+
+The palms' contact surface (the palm / knuckle pads) lies at z = 0.494 (`palm_surface_z`).
+The object starts over the giver's palm, 0.345 m from its mount along the fingers, i.e. at
+(0, -0.345, 0.494 + r_bound + 0.01) with r_bound the object's bounding radius. The goal is the
+mirror point over the receiver's palm, (0, -0.655, 0.494 + h_rest) with h_rest the object's
+typical resting height (the mean of its smallest and largest half-extent), so an object lying on
+the receiver's palm is within the 3 cm success radius. (The original's start (0,-0.39,0.54) and
+goal (0,-0.64,0.54) sit in a frame with palms near (0,-0.29,0.49) and (0,-0.71,0.49).) The goal
+orientation is random about x and y at every reset.
+
+Our palm bodies come out at (0, -0.29, 0.48) and (0, -0.71, 0.48), next to the original's.
+Cameras: ``ego`` looks at (0, -0.5, palm + 0.05) from 0.55 m along +x and 0.45 m up (the original's
+offsets; its target was 0.11 m above the palms, which left the hands in the lower third of the
+image); ``third`` looks at the same point from (-0.35, -0.3, +0.5).
+
+Objects (all built from MuJoCo primitives, realistic sizes and masses): seen apple, rubiks_cube,
+wood_block, meat_can, lemon (the original's five YCB objects); unseen tennis_ball, tuna_can,
+rubber_duck. Every object has `NUM_SLOTS` = 4 geoms (unused ones massless, invisible, colliding with
+nothing) and its body frame is its inertial frame (`principal_frame`), so all objects compile to one
+MjData layout and a batch runs a different object per simulation. Object poses (observation, reward,
+goal) are poses of that frame.
+
+The goal pose is held by a mocap body ``goal`` (so it is part of the saved simulation state). Its
+geoms copy the object's shape but are in geom group 5 with collisions off: the scene cameras
+(groups 0-2) never see it; pass ``geomgroups=(0, 1, 2, 5)`` to `sim.render.render` to show it.
+
+Actions: 40 = giver's 20 then receiver's 20 (absolute joint targets, as in every task).
+Observations: ``proprio`` = both hands' 48 (giver first, 96 in all); ``tactile`` /
+``tactile_force`` = the receiver's 20 pads only (the giver's pads collide but are not observed).
+
+Privileged state (``privileged``, 338 values, clamped to +-5), the original's actor state:
+
+    per hand, giver then receiver (157 each):
+      [  0: 24]  unscaled joint positions (2q - hi - lo) / (hi - lo)
+      [ 24: 48]  joint velocities q_dot (rad/s, unscaled as in the original)
+      [ 48: 72]  10 x actuator force per joint (qfrc_actuator; 0 for the 4 tendon-coupled J0)
+      [ 72:137]  5 fingertips (ff, mf, rf, lf, th distal bodies) x 13:
+                 position 3, quaternion 4 (w, x, y, z), linear velocity 3, angular velocity 3
+                 (world frame, of the body frame origin)
+      [137:157]  that hand's last actions
+    then (24):
+      [314:317]  object position      [317:321]  object quaternion (w, x, y, z)
+      [321:324]  object linear velocity          [324:327]  0.2 x object angular velocity (world)
+      [327:330]  goal position        [330:334]  goal quaternion (w, x, y, z)
+      [334:338]  q_obj * q_goal^-1 (w, x, y, z)
+
+Quaternions are MuJoCo's (w, x, y, z); the original's Isaac Gym tensors are (x, y, z, w).
+
+Reward (one term ``goal``, plus ``success`` whose bonus is 0 by default: the original's bonus never
+fires because its condition is ``goal_dist <= 0``):
+
+    goal     exp(-0.2 * (50 * |p_goal - p_obj| + rot_dist(q_obj, q_goal)))
+             rot_dist = 2 asin(min(1, |(q_obj * q_goal^-1)_xyz|))
+    success  `success_bonus` (default 0) while success is latched
+
+Success: |p_goal - p_obj| < 0.03 m, latched; it does not end the episode. Termination: the object
+falls below the palms by `fall_margin` (z < 0.204, the original: z <= 0.2 with palms at 0.49).
+Truncation: 75 steps.
+
+Progress (logged as its per-episode maximum): the fraction of the nominal start-to-goal distance
+covered, 1 - |p_goal - p_obj| / |p_goal - p_start|, clipped to [0, 1].
+
+Reset: both hands q = 0.2 (lo + (hi - lo) U[-1, 1]) (clipped to the limits), q_dot = 0; object at
+the start + 0.01 U[-1, 1]^3 with a random orientation about x and y (each U[-pi, pi]), at rest.
+With ``EnvConfig.reset_noise=False`` the hands are at zero and the object at the nominal start with
+the identity orientation; the goal orientation stays random (it is the task, not noise).
+
+Hand gravity: the original's hand assets have gravity disabled; here every hand body has
+``gravcomp = 1`` (`hand_gravity_compensation`), so the palm-up wrists and fingers do not sag.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import mujoco
+import numpy as np
+
+from ..sim import scene
+from ..sim.hand import FINGERTIP_BODIES, attach_hand, hand_names
+from .base import EnvConfig, Task, VTDexEnv
+
+GIVER, RECEIVER = "giver/", "receiver/"
+HANDS = (GIVER, RECEIVER)
+NUM_SLOTS = 4
+"""Geom slots of every object (and of the goal marker); unused slots are disabled."""
+UNUSED_CONAFFINITY = 2
+"""Collision bit of the objects' unused geom slots: no geom of the scene has it in its contype."""
+GOAL_GROUP = 5
+"""Geom group of the goal marker: not rendered by the scene cameras (groups 0-2)."""
+
+# Palm-up hand frame facts (hand-mount frame of `sim/hand.py`: fingers +z, palm normal -y, thumb +x).
+PALM_CONTACT_Y = -0.004
+"""Local y of the palm's contact surface: the top of the palm pad (the palm box is at -0.0011)."""
+PALM_POINT_Z = 0.345
+"""Local z of the object's start point: between the palm's centre (0.33) and the knuckles (0.385)."""
+
+PRIV_PER_HAND = 24 + 24 + 24 + 5 * 13 + 20
+PRIV_OBJECT = 7 + 3 + 3 + 7 + 4
+PRIVILEGED_DIM = 2 * PRIV_PER_HAND + PRIV_OBJECT  # 338
+
+
+# -- objects ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Part:
+    """One MuJoCo primitive of an object, in the object's body frame (metres)."""
+
+    type: str  # sphere, box, cylinder, capsule, ellipsoid
+    size: tuple[float, ...]  # MuJoCo size: sphere (r,), box / ellipsoid half sizes, cylinder / capsule (r, half-length)
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler: tuple[float, float, float] = (0.0, 0.0, 0.0)  # radians, xyz
+    rgba: tuple[float, float, float, float] = (0.8, 0.8, 0.8, 1.0)
+    quat: tuple[float, float, float, float] | None = None
+    """Orientation (w, x, y, z); when given it replaces `euler`."""
+
+    @property
+    def full_size(self) -> tuple[float, float, float]:
+        s = self.size
+        if self.type == "sphere":
+            return (s[0], 0.0, 0.0)
+        if self.type in ("cylinder", "capsule"):
+            return (s[0], s[1], 0.0)
+        return (s[0], s[1], s[2])
+
+    @property
+    def local_half_extents(self) -> np.ndarray:
+        s = self.size
+        if self.type == "sphere":
+            return np.array([s[0]] * 3)
+        if self.type == "cylinder":
+            return np.array([s[0], s[0], s[1]])
+        if self.type == "capsule":
+            return np.array([s[0], s[0], s[1] + s[0]])
+        return np.array(s[:3], dtype=float)
+
+    @property
+    def volume(self) -> float:
+        s = self.size
+        if self.type == "sphere":
+            return 4.0 / 3.0 * math.pi * s[0] ** 3
+        if self.type == "box":
+            return 8.0 * s[0] * s[1] * s[2]
+        if self.type == "cylinder":
+            return math.pi * s[0] ** 2 * 2.0 * s[1]
+        if self.type == "capsule":
+            return math.pi * s[0] ** 2 * 2.0 * s[1] + 4.0 / 3.0 * math.pi * s[0] ** 3
+        return 4.0 / 3.0 * math.pi * s[0] * s[1] * s[2]
+
+    def orientation(self) -> np.ndarray:
+        if self.quat is not None:
+            return np.asarray(self.quat, dtype=float)
+        q = np.zeros(4)
+        mujoco.mju_euler2Quat(q, np.asarray(self.euler, dtype=float), "xyz")
+        return q
+
+    def rotation(self) -> np.ndarray:
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, self.orientation())
+        return mat.reshape(3, 3)
+
+
+GEOM_TYPES = {
+    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE, "box": mujoco.mjtGeom.mjGEOM_BOX,
+    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+    "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+}
+
+
+@dataclass(frozen=True)
+class HandoverObject:
+    """A small free object of up to `NUM_SLOTS` primitives; the mass is spread by volume."""
+
+    name: str
+    parts: tuple[Part, ...]
+    mass: float  # kg
+    friction: float = 1.0
+
+    @property
+    def half_extents(self) -> np.ndarray:
+        """Half sizes of the axis-aligned box about the body origin that holds every part."""
+        ext = np.zeros(3)
+        for p in self.parts:
+            box = np.abs(p.rotation()) @ p.local_half_extents
+            ext = np.maximum(ext, np.abs(np.asarray(p.pos)) + box)
+        return ext
+
+    @property
+    def bounding_radius(self) -> float:
+        return float(max(np.linalg.norm(p.pos) + np.max(p.local_half_extents) *
+                         (math.sqrt(3.0) if p.type == "box" else 1.0) for p in self.parts))
+
+    @property
+    def rest_height(self) -> float:
+        """Typical height of the origin above a surface the object lies on."""
+        ext = self.half_extents
+        return float(0.5 * (ext.min() + ext.max()))
+
+    def validate(self) -> "HandoverObject":
+        if not 1 <= len(self.parts) <= NUM_SLOTS:
+            raise ValueError(f"object {self.name!r}: needs 1..{NUM_SLOTS} parts, has {len(self.parts)}")
+        if not 0.005 < self.mass < 1.0:
+            raise ValueError(f"object {self.name!r}: mass {self.mass} kg is outside (0.005, 1)")
+        for p in self.parts:
+            if p.type not in GEOM_TYPES:
+                raise ValueError(f"object {self.name!r}: unknown part type {p.type!r}")
+        if not 0.015 < self.half_extents.max() < 0.06:
+            raise ValueError(f"object {self.name!r}: half extent {self.half_extents.max():.3f} m is not hand-sized")
+        return self
+
+
+_RED, _GREEN, _BROWN = (0.78, 0.1, 0.1, 1.0), (0.25, 0.55, 0.15, 1.0), (0.35, 0.22, 0.1, 1.0)
+_YELLOW = (0.95, 0.85, 0.15, 1.0)
+_HALF_PI = math.pi / 2
+
+# Everyday objects of the original's set (YCB apple, Rubik's cube, wood block, potted-meat can, lemon),
+# re-made from primitives with real-world sizes and masses.
+SEEN_OBJECTS: tuple[HandoverObject, ...] = (
+    HandoverObject("apple", (
+        Part("ellipsoid", (0.036, 0.036, 0.032), rgba=_RED),
+        Part("cylinder", (0.0025, 0.006), pos=(0.0, 0.0, 0.035), rgba=_BROWN),
+        Part("ellipsoid", (0.008, 0.004, 0.0012), pos=(0.007, 0.0, 0.036), euler=(0.0, -0.3, 0.0), rgba=_GREEN),
+    ), mass=0.15),
+    HandoverObject("rubiks_cube", (
+        Part("box", (0.028, 0.028, 0.028), rgba=(0.1, 0.1, 0.1, 1.0)),
+        Part("box", (0.0245, 0.0245, 0.0285), rgba=(0.95, 0.95, 0.95, 1.0)),  # white stickers, top / bottom
+        Part("box", (0.0285, 0.0245, 0.0245), rgba=(0.1, 0.35, 0.85, 1.0)),  # blue, +-x
+        Part("box", (0.0245, 0.0285, 0.0245), rgba=(0.95, 0.45, 0.05, 1.0)),  # orange, +-y
+    ), mass=0.1),
+    HandoverObject("wood_block", (
+        Part("box", (0.03, 0.015, 0.015), rgba=(0.85, 0.65, 0.4, 1.0)),
+    ), mass=0.035),
+    HandoverObject("meat_can", (
+        Part("cylinder", (0.029, 0.033), rgba=(0.15, 0.3, 0.7, 1.0)),
+        Part("cylinder", (0.03, 0.002), pos=(0.0, 0.0, 0.032), rgba=(0.75, 0.75, 0.78, 1.0)),
+        Part("cylinder", (0.03, 0.002), pos=(0.0, 0.0, -0.032), rgba=(0.75, 0.75, 0.78, 1.0)),
+    ), mass=0.2),
+    HandoverObject("lemon", (
+        Part("ellipsoid", (0.033, 0.025, 0.025), rgba=_YELLOW),
+        Part("sphere", (0.006,), pos=(0.031, 0.0, 0.0), rgba=_YELLOW),
+        Part("sphere", (0.005,), pos=(-0.031, 0.0, 0.0), rgba=_YELLOW),
+    ), mass=0.1),
+)
+
+UNSEEN_OBJECTS: tuple[HandoverObject, ...] = (
+    HandoverObject("tennis_ball", (
+        Part("sphere", (0.0335,), rgba=(0.8, 0.95, 0.2, 1.0)),
+    ), mass=0.058),
+    HandoverObject("tuna_can", (
+        Part("cylinder", (0.041, 0.017), rgba=(0.8, 0.8, 0.82, 1.0)),
+        Part("cylinder", (0.0415, 0.011), rgba=(0.9, 0.35, 0.1, 1.0)),  # paper label
+    ), mass=0.17),
+    HandoverObject("rubber_duck", (
+        Part("ellipsoid", (0.034, 0.026, 0.021), pos=(-0.006, 0.0, -0.008), rgba=_YELLOW),
+        Part("sphere", (0.016,), pos=(0.017, 0.0, 0.021), rgba=_YELLOW),
+        Part("ellipsoid", (0.009, 0.007, 0.003), pos=(0.035, 0.0, 0.019), rgba=(0.95, 0.45, 0.05, 1.0)),
+    ), mass=0.06),
+)
+
+
+def part_geom_kwargs(p: Part) -> dict:
+    return dict(type=GEOM_TYPES[p.type], size=list(p.full_size), pos=list(p.pos), quat=list(p.orientation()))
+
+
+def principal_frame(obj: HandoverObject) -> HandoverObject:
+    """The same object with its parts expressed in its inertial (centre-of-mass, principal-axes) frame.
+
+    MuJoCo marks a free body whose frame is its inertial frame as "simple", and that changes the
+    layout of MjData; with every object in its principal frame all objects share one layout, so one
+    batch can run a different object per simulation. Poses of the object (and of the goal) are
+    those of this frame.
+    """
+    spec = mujoco.MjSpec()
+    spec.compiler.alignfree = True
+    body = spec.worldbody.add_body(name="object")
+    body.add_freejoint()
+    total = sum(p.volume for p in obj.parts)
+    for p in obj.parts:
+        body.add_geom(mass=obj.mass * p.volume / total, **part_geom_kwargs(p))
+    m = spec.compile()
+    parts = tuple(replace(p, pos=tuple(float(v) for v in m.geom_pos[i]), euler=(0.0, 0.0, 0.0),
+                          quat=tuple(float(v) for v in m.geom_quat[i])) for i, p in enumerate(obj.parts))
+    return replace(obj, parts=parts)
+
+
+SEEN_OBJECTS = tuple(principal_frame(o) for o in SEEN_OBJECTS)
+UNSEEN_OBJECTS = tuple(principal_frame(o) for o in UNSEEN_OBJECTS)
+
+
+def handover_objects(split: str) -> tuple[HandoverObject, ...]:
+    if split == "seen":
+        return SEEN_OBJECTS
+    if split == "unseen":
+        return UNSEEN_OBJECTS
+    raise ValueError(f"unknown split {split!r}; use 'seen' or 'unseen'")
+
+
+for _obj in SEEN_OBJECTS + UNSEEN_OBJECTS:
+    _obj.validate()
+
+
+@dataclass(frozen=True)
+class UserHandoverObject:
+    """A user mesh / MJCF object (`sim.user_objects.UserObject`) in this task's object interface.
+
+    `ipos` / `iquat` are the object's inertial frame in the file's (bounding-box-centred) frame: the
+    object body is aligned to it like the built-in objects, and the goal marker is shifted back by it.
+    """
+
+    name: str
+    user: object
+    ipos: tuple[float, float, float]
+    iquat: tuple[float, float, float, float]
+    friction: float = 1.0
+
+    @property
+    def mass(self) -> float:
+        return float(self.user.mass)
+
+    @property
+    def half_extents(self) -> np.ndarray:
+        return np.asarray(self.user.half_extents, dtype=float)
+
+    @property
+    def bounding_radius(self) -> float:
+        return float(np.linalg.norm(self.half_extents) + np.linalg.norm(self.ipos))
+
+    @property
+    def rest_height(self) -> float:
+        ext = self.half_extents
+        return float(0.5 * (ext.min() + ext.max()))
+
+
+# -- quaternions (w, x, y, z) ------------------------------------------------------------------------------
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
+                     aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    return np.asarray(q, dtype=float) * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_about(axis, angle: np.ndarray) -> np.ndarray:
+    """Quaternions of rotations by `angle` (array) about a fixed unit `axis`."""
+    half = 0.5 * np.asarray(angle, dtype=float)
+    return np.concatenate([np.cos(half)[..., None], np.sin(half)[..., None] * np.asarray(axis, dtype=float)],
+                          axis=-1)
+
+
+def random_xy_quat(rng: np.random.Generator, n: int) -> np.ndarray:
+    """rot_x(U[-pi, pi]) * rot_y(U[-pi, pi]), the original's `randomize_rotation`."""
+    ax, ay = rng.uniform(-math.pi, math.pi, size=(2, n))
+    return quat_mul(quat_about((1.0, 0.0, 0.0), ax), quat_about((0.0, 1.0, 0.0), ay))
+
+
+# -- reward terms ----------------------------------------------------------------------------------------
+def goal_distance(p_obj: np.ndarray, p_goal: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.asarray(p_goal) - np.asarray(p_obj), axis=-1)
+
+
+def rotation_distance(q_obj: np.ndarray, q_goal: np.ndarray) -> np.ndarray:
+    """Angle (rad, in [0, pi]) of the rotation between two orientations: 2 asin(|(q_obj q_goal^-1)_xyz|)."""
+    rel = quat_mul(q_obj, quat_conj(q_goal))
+    return 2.0 * np.arcsin(np.minimum(1.0, np.linalg.norm(rel[..., 1:4], axis=-1)))
+
+
+def goal_reward(dist: np.ndarray, rot_dist: np.ndarray, dist_scale: float = 50.0, rot_scale: float = 1.0,
+                temperature: float = 0.2) -> np.ndarray:
+    """exp(-temperature * (dist_scale * dist + rot_scale * rot_dist)); 1 exactly at the goal pose."""
+    return np.exp(-temperature * (dist_scale * np.asarray(dist) + rot_scale * np.asarray(rot_dist)))
+
+
+def success_term(success: np.ndarray, bonus: float) -> np.ndarray:
+    return bonus * np.asarray(success, dtype=np.float64)
+
+
+# -- scene helpers -----------------------------------------------------------------------------------------
+def palm_up_rotation(yaw: float) -> np.ndarray:
+    """Rotation (hand frame -> world) of a palm-up hand: palm normal +z, fingers along rot_z(yaw) @ -y."""
+    base = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])  # columns: images of x, y, z
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ base
+
+
+def mat_to_quat(mat: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.asarray(mat, dtype=float).flatten())
+    return q
+
+
+@dataclass
+class HandoverConfig:
+    episode_length: int = 75
+    dist_scale: float = 50.0
+    rot_scale: float = 1.0
+    temperature: float = 0.2
+    success_tolerance: float = 0.03
+    success_bonus: float = 0.0
+    """The original's +250 bonus never fires (its condition is dist <= 0); none by default."""
+    fall_margin: float = 0.29
+    """Termination when the object is this far below the palm surface (the original: 0.49 - 0.2)."""
+    mount_height: float = 0.49
+    hand_distance: float = 1.0
+    start_clearance: float = 0.01
+    """Gap between the object's bounding sphere and the giver's palm at the start (m)."""
+    position_noise: float = 0.01
+    hand_q_interval: float = 0.2
+    hand_v_interval: float = 0.0
+    hand_gravity_compensation: bool = True
+    object_condim: int = 4
+    camera_lookat: tuple[float, float, float] = (0.0, -0.5, 0.05)
+    """Camera target relative to (0, 0, palm surface): midway between the palms, 5 cm up."""
+    camera_offset: tuple[float, float, float] = (0.55, 0.0, 0.45)
+    third_offset: tuple[float, float, float] = (-0.35, -0.3, 0.5)
+    fovy: float = 45.0
+
+
+class HandoverTask(Task):
+    name = "handover"
+    gym_id = "VTDex-Handover-v0"
+    title = "Bimanual Hand-over"
+    episode_length = 75
+    hand_prefixes = HANDS
+    tactile_hand = RECEIVER
+    actor_privileged = True
+    progress_label = "fraction of the start-goal distance covered"
+
+    def __init__(self, config: HandoverConfig | None = None):
+        super().__init__(config)
+        self.episode_length = self.config.episode_length
+
+    @classmethod
+    def default_config(cls) -> HandoverConfig:
+        return HandoverConfig()
+
+    def objects(self, split: str) -> tuple[HandoverObject, ...]:
+        return handover_objects(split)
+
+    # -- geometry -------------------------------------------------------------------------------------
+    @property
+    def palm_surface_z(self) -> float:
+        return self.config.mount_height - PALM_CONTACT_Y
+
+    def mount_pose(self, prefix: str) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.config
+        if prefix == GIVER:
+            return np.array([0.0, 0.0, cfg.mount_height]), mat_to_quat(palm_up_rotation(0.0))
+        return np.array([0.0, -cfg.hand_distance, cfg.mount_height]), mat_to_quat(palm_up_rotation(math.pi))
+
+    def palm_point(self, prefix: str) -> np.ndarray:
+        """World point on the palm's contact surface where the object starts (giver) or is wanted (receiver)."""
+        pos, quat = self.mount_pose(prefix)
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, quat)
+        return pos + mat.reshape(3, 3) @ np.array([0.0, PALM_CONTACT_Y, PALM_POINT_Z])
+
+    def start_position(self, obj: HandoverObject) -> np.ndarray:
+        return self.palm_point(GIVER) + [0.0, 0.0, obj.bounding_radius + self.config.start_clearance]
+
+    def goal_position(self, obj: HandoverObject) -> np.ndarray:
+        return self.palm_point(RECEIVER) + [0.0, 0.0, obj.rest_height]
+
+    # -- scene ----------------------------------------------------------------------------------------
+    def build_spec(self, obj: HandoverObject | UserHandoverObject, env_config: EnvConfig) -> mujoco.MjSpec:
+        cfg = self.config
+        spec = scene.new_scene(env_config.timestep)
+        spec.compiler.alignfree = True  # objects are already in their principal frame; this keeps it exact
+        spec.stat.center = [0.0, -0.5 * cfg.hand_distance, self.palm_surface_z]
+        for prefix in HANDS:
+            pos, quat = self.mount_pose(prefix)
+            attach_hand(spec, prefix, pos, quat)
+        if cfg.hand_gravity_compensation:
+            for body in spec.bodies:
+                if body.name.startswith(HANDS) and not body.name.endswith("mount"):
+                    body.gravcomp = 1.0
+
+        body = spec.worldbody.add_body(name="object", pos=list(self.start_position(obj)))
+        body.add_freejoint(name="object_joint")
+        goal = spec.worldbody.add_body(name="goal", pos=list(self.goal_position(obj)), mocap=True)
+        if isinstance(obj, UserHandoverObject):
+            self._add_user_geoms(obj, body, goal)
+        else:
+            self._add_part_geoms(obj, body, goal)
+
+        # velocities of the fingertip bodies and of the object (world frame, body-frame origin)
+        xbody = mujoco.mjtObj.mjOBJ_XBODY
+        for prefix in HANDS:
+            for tip in FINGERTIP_BODIES:
+                for kind, stype in (("linvel", mujoco.mjtSensor.mjSENS_FRAMELINVEL),
+                                    ("angvel", mujoco.mjtSensor.mjSENS_FRAMEANGVEL)):
+                    spec.add_sensor(name=f"{prefix}{tip}_{kind}", type=stype, objtype=xbody,
+                                    objname=f"{prefix}robot0:{tip}")
+        spec.add_sensor(name="object_linvel", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL, objtype=xbody,
+                        objname="object")
+        spec.add_sensor(name="object_angvel", type=mujoco.mjtSensor.mjSENS_FRAMEANGVEL, objtype=xbody,
+                        objname="object")
+
+        lookat = np.array(cfg.camera_lookat) + [0.0, 0.0, self.palm_surface_z]
+        scene.add_camera(spec, "ego", lookat + cfg.camera_offset, lookat, fovy=cfg.fovy)
+        scene.add_camera(spec, "third", lookat + cfg.third_offset, lookat, fovy=cfg.fovy)
+        return spec
+
+    def _add_part_geoms(self, obj: HandoverObject, body: mujoco.MjsBody, goal: mujoco.MjsBody) -> None:
+        cfg = self.config
+        total = sum(p.volume for p in obj.parts)
+        for k in range(NUM_SLOTS):
+            if k < len(obj.parts):
+                p = obj.parts[k]
+                kw = part_geom_kwargs(p)
+                body.add_geom(name=f"object_{k}", rgba=list(p.rgba), mass=obj.mass * p.volume / total,
+                              contype=1, conaffinity=1, condim=cfg.object_condim,
+                              friction=[obj.friction, 0.01, 0.0001], **kw)
+                goal.add_geom(name=f"goal_{k}", rgba=[p.rgba[0], p.rgba[1], p.rgba[2], 0.4], group=GOAL_GROUP,
+                              contype=0, conaffinity=0, mass=0.0, density=0.0, **kw)
+            else:  # an unused slot keeps the model layout of every object the same
+                # MuJoCo leaves geoms with contype = conaffinity = 0 out of the collision BVH, whose size is
+                # part of MjData's layout; the object's unused slots therefore keep conaffinity bit 2, which no
+                # geom of the scene has in its contype: they collide with nothing.
+                body.add_geom(name=f"object_{k}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.001, 0, 0],
+                              rgba=[0, 0, 0, 0], contype=0, conaffinity=UNUSED_CONAFFINITY, mass=0.0, density=0.0,
+                              group=3)
+                goal.add_geom(name=f"goal_{k}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.001, 0, 0],
+                              rgba=[0, 0, 0, 0], contype=0, conaffinity=0, mass=0.0, density=0.0, group=GOAL_GROUP)
+
+    def _add_user_geoms(self, obj: UserHandoverObject, body: mujoco.MjsBody, goal: mujoco.MjsBody) -> None:
+        from ..sim.user_objects import DEFAULT_RGBA
+
+        obj.user.add_geoms(body, "object_", contype=1, conaffinity=1, condim=self.config.object_condim,
+                           friction=[obj.friction, 0.01, 0.0001])
+        # the object body is aligned to the inertial frame: put the marker's geometry back where it is in that frame
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, np.asarray(obj.iquat, dtype=float))
+        shape = goal.add_body(name="goal_shape", pos=list(-rot.reshape(3, 3).T @ np.asarray(obj.ipos)),
+                              quat=list(quat_conj(obj.iquat)))
+        rgba = list(obj.user.rgba or DEFAULT_RGBA)[:3] + [0.4]
+        obj.user.add_geoms(shape, "goal_", contype=0, conaffinity=0, group=GOAL_GROUP, rgba=rgba,
+                           mass=0.0, density=0.0)
+
+    def user_object(self, path: str) -> UserHandoverObject:
+        """A hand-over object from a mesh (.obj / .stl) or MJCF fragment (.xml), in metres, via `sim/user_objects.py`.
+
+        Its layout differs from the built-in objects' (other geoms, mesh assets): run it in an env of its own.
+        """
+        from ..sim.user_objects import load_user_object
+
+        user = load_user_object(path)
+        probe = mujoco.MjSpec()
+        body = probe.worldbody.add_body(name="object")
+        body.add_freejoint()
+        user.add_geoms(body, "object_")
+        m = probe.compile()
+        b = m.body("object").id
+        obj = UserHandoverObject(name=user.name, user=user, ipos=tuple(float(v) for v in m.body_ipos[b]),
+                                 iquat=tuple(float(v) for v in m.body_iquat[b]))
+        if obj.half_extents.max() > 0.1:
+            raise ValueError(f"user object {path}: {2 * obj.half_extents.max():.3f} m is too large to hold in one "
+                             "hand; the hand-over task takes objects up to 0.2 m (scale the file)")
+        return obj
+
+    def setup(self, env: VTDexEnv) -> None:
+        m = env.model
+        joint = m.joint("object_joint")
+        self.obj_q, self.obj_d = int(joint.qposadr[0]), int(joint.dofadr[0])
+        self.goal_mocap = int(m.body_mocapid[m.body("goal").id])
+        self.obj_body = m.body("object").id
+        self.tip_bodies = np.array([[m.body(n).id for n in hand_names(p)["fingertips"]] for p in HANDS])
+        self.tip_vel_adr = np.array([[[m.sensor_adr[m.sensor(f"{p}{t}_{k}").id] for k in ("linvel", "angvel")]
+                                      for t in FINGERTIP_BODIES] for p in HANDS])  # (hand, tip, lin/ang)
+        self.obj_vel_adr = (m.sensor_adr[m.sensor("object_linvel").id], m.sensor_adr[m.sensor("object_angvel").id])
+        self.touch_adr = {p: np.array([m.sensor_adr[m.sensor(s).id] for s in hand_names(p)["touch_sensors"]])
+                          for p in HANDS}
+        self.qfrc_actuator = env.sim.batch.bind("qfrc_actuator")
+        self.start_pos = np.array([self.start_position(o) for o in env.objects])[env.object_index]
+        self.goal_pos = np.array([self.goal_position(o) for o in env.objects])[env.object_index]
+        self.nominal_distance = goal_distance(self.start_pos, self.goal_pos)
+        self.fall_z = self.palm_surface_z - self.config.fall_margin
+        n = len(HANDS)
+        self.hand_slices = [slice(i * len(env.hand_qadr) // n, (i + 1) * len(env.hand_qadr) // n) for i in range(n)]
+        self.action_slices = [slice(i * env.num_actions // n, (i + 1) * env.num_actions // n) for i in range(n)]
+
+    # -- state access ------------------------------------------------------------------------------------
+    def object_pos(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qpos[:, self.obj_q:self.obj_q + 3]
+
+    def object_quat(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qpos[:, self.obj_q + 3:self.obj_q + 7]
+
+    def goal_quat(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.mocap_quat[:, self.goal_mocap]
+
+    def goal_dist(self, env: VTDexEnv) -> np.ndarray:
+        return goal_distance(self.object_pos(env), self.goal_pos)
+
+    def hand_touch(self, env: VTDexEnv, prefix: str) -> np.ndarray:
+        """(N, 20) touch forces of either hand's pads (the tactile group holds only the receiver's)."""
+        return env.sim["sensordata"][:, self.touch_adr[prefix]]
+
+    # -- reset ----------------------------------------------------------------------------------------------
+    def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
+        cfg = self.config
+        env.hand_state_reset(ids, cfg.hand_q_interval, cfg.hand_v_interval, signed=True)
+        n = len(ids)
+        pos = self.start_pos[ids].copy()
+        quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        if env.cfg.reset_noise:
+            pos += cfg.position_noise * env.rng.uniform(-1.0, 1.0, size=(n, 3))
+            quat = random_xy_quat(env.rng, n)
+        env.sim.qpos[ids, self.obj_q:self.obj_q + 3] = pos
+        env.sim.qpos[ids, self.obj_q + 3:self.obj_q + 7] = quat
+        env.sim.qvel[ids, self.obj_d:self.obj_d + 6] = 0.0
+        env.sim.mocap_pos[ids, self.goal_mocap] = self.goal_pos[ids]
+        env.sim.mocap_quat[ids, self.goal_mocap] = random_xy_quat(env.rng, n)
+
+    # -- reward, success, termination -------------------------------------------------------------------
+    def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:
+        cfg = self.config
+        rot = rotation_distance(self.object_quat(env), self.goal_quat(env))
+        return {
+            "goal": goal_reward(self.goal_dist(env), rot, cfg.dist_scale, cfg.rot_scale, cfg.temperature),
+            "success": success_term(env.success_buf, cfg.success_bonus),
+        }
+
+    def success(self, env: VTDexEnv) -> np.ndarray:
+        return self.goal_dist(env) < self.config.success_tolerance
+
+    def terminated(self, env: VTDexEnv) -> np.ndarray:
+        return self.object_pos(env)[:, 2] < self.fall_z
+
+    def progress(self, env: VTDexEnv) -> np.ndarray:
+        return np.clip(1.0 - self.goal_dist(env) / self.nominal_distance, 0.0, 1.0)
+
+    def privileged(self, env: VTDexEnv) -> np.ndarray:
+        sim, data = env.sim, env.sim["sensordata"]
+        q, qd = sim.qpos[:, env.hand_qadr], sim.qvel[:, env.hand_dadr]
+        unscaled = (2.0 * q - env.hand_hi - env.hand_lo) / (env.hand_hi - env.hand_lo)
+        force = 10.0 * self.qfrc_actuator[:, env.hand_dadr]
+        parts = []
+        for h in range(len(HANDS)):
+            js = self.hand_slices[h]
+            tips = np.concatenate([sim["xpos"][:, self.tip_bodies[h]], sim["xquat"][:, self.tip_bodies[h]],
+                                   data[:, self.tip_vel_adr[h, :, 0, None] + np.arange(3)],
+                                   data[:, self.tip_vel_adr[h, :, 1, None] + np.arange(3)]], axis=2)
+            parts += [unscaled[:, js], qd[:, js], force[:, js], tips.reshape(env.num_envs, -1),
+                      env.last_actions[:, self.action_slices[h]]]
+        lin = data[:, self.obj_vel_adr[0] + np.arange(3)]
+        ang = data[:, self.obj_vel_adr[1] + np.arange(3)]
+        q_obj, q_goal = self.object_quat(env), self.goal_quat(env)
+        parts += [self.object_pos(env), q_obj, lin, 0.2 * ang, self.goal_pos, q_goal,
+                  quat_mul(q_obj, quat_conj(q_goal))]
+        return np.clip(np.concatenate(parts, axis=1), -5.0, 5.0)
+
+
+__all__ = ["HandoverConfig", "HandoverTask", "HandoverObject", "Part", "SEEN_OBJECTS", "UNSEEN_OBJECTS",
+           "PRIVILEGED_DIM", "goal_distance", "rotation_distance", "goal_reward", "success_term", "quat_mul",
+           "UserHandoverObject", "quat_conj", "quat_about", "random_xy_quat", "handover_objects", "principal_frame"]

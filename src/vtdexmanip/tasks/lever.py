@@ -1,0 +1,443 @@
+"""Lever Sliding: slide a handle along its rail by more than 15 cm with a palm-down Shadow Hand.
+
+Each object is a rail-and-slider mechanism welded to the table: a fixed part (rail, tube,
+housing, lock body) and a 1 kg slider on a prismatic joint (stiffness 1 N/m, damping 0.5 N s/m,
+dry friction 1.5 N). The slider moves along -y, sideways under the hand toward its little
+finger, where the wrist's larger deviation range points. Let s be the slider's joint position,
+h the handle point at reset (world), d_f = sum_tips |h - tip| and d_p = |h - palm point|.
+Reward per step, each term logged on its own:
+    up          (d_f < 1.5) ? s + 2 ds/dt : 0
+    fingers     exp(-10 d_f)
+    palm        exp(-10 d_p)
+    success     5 while success is latched (the original's bonus never fired, facts 7.8)
+Success: s > 0.15 m (latched). Reset: s > 0.17 m, d_f >= 1.5 m, or timeout at 250 steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+import mujoco
+import numpy as np
+
+from ..sim import scene
+from ..sim.hand import PAD_NAMES, attach_hand, hand_names
+from .base import EnvConfig, Task, VTDexEnv
+from .faucet import BOX, CAPSULE, CYLINDER, hide, mount_homes, place_hands, quat_rotate, quat_rotate_inverse
+
+KINDS = ("clamp_hanger", "deadbolt", "gas_spring", "padlock", "telescoping_slide")
+UNSEEN_SCALES = (0.9, 1.1)
+SLIDE_AXIS = (0.0, -1.0, 0.0)
+BASE_SLOTS = ("base_main", "base_tube", "base_foot_a", "base_foot_b")  # box, cylinder, box, box
+SLIDER_SLOTS = ("slider_main", "slider_rod", "slider_stem", "slider_grip")  # box, cylinder, capsule, capsule
+_ALONG_Y = [math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0]  # turns local z onto +y
+_ALONG_X = [math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0]  # turns local z onto +x
+_LENGTHS = ("axis_height", "length", "width", "slider_length", "slider_width", "stem_height", "grip_length",
+            "grip_radius")
+
+
+@dataclass(frozen=True)
+class Mechanism:
+    """One rail-and-slider mechanism (metres). The slider's handle (grip) sits above x = y = 0 at s = 0.
+
+    The fixed part lies mostly on the +y side and the slider's body reaches into it; as s grows
+    the slider comes out toward -y (a bolt leaving its housing, a rod leaving its tube ...).
+    """
+
+    name: str
+    kind: str
+    axis_height: float  # height of the sliding axis above the table
+    length: float  # length of the fixed part along the slide
+    width: float  # cross-section of the fixed part (diameter or width)
+    slider_length: float  # length of the moving member along the slide
+    slider_width: float  # cross-section of the moving member
+    stem_height: float  # handle post above the moving member (0: the grip sits on the axis)
+    grip_length: float  # length of the grip bar (along x)
+    grip_radius: float
+    base_rgba: tuple[float, float, float, float] = (0.6, 0.62, 0.65, 1.0)
+    slider_rgba: tuple[float, float, float, float] = (0.95, 0.5, 0.1, 1.0)
+
+    def scaled(self, factor: float) -> "Mechanism":
+        return replace(self, name=f"{self.name}_s{factor:g}", **{k: getattr(self, k) * factor for k in _LENGTHS})
+
+    def layout(self) -> dict[str, tuple | None]:
+        """Slot -> (pos, size, quat) in the fixed part's frame (base slots) or the slider's frame at the
+        axis point (slider slots); None hides the slot."""
+        return _LAYOUTS[self.kind](self)
+
+    @property
+    def grip_z(self) -> float:
+        """Height of the grip's centre above the sliding axis."""
+        pos = self.layout()["slider_grip"][0]
+        return pos[2]
+
+    @property
+    def handle_height(self) -> float:
+        """Height of the handle point above the table."""
+        return self.axis_height + self.grip_z
+
+    @property
+    def top(self) -> float:
+        """Highest point of the mechanism above the table (at s = 0)."""
+        out = 0.0
+        for slot, item in self.layout().items():
+            if item is None:
+                continue
+            pos, size, quat = item
+            z0 = self.axis_height if slot.startswith("slider") else 0.0
+            out = max(out, z0 + pos[2] + _half_height(slot, size, quat))
+        return out
+
+    def validate(self) -> "Mechanism":
+        if self.kind not in KINDS:
+            raise ValueError(f"mechanism {self.name!r}: kind {self.kind!r} is not one of {KINDS}")
+        for key, value in asdict(self).items():
+            if key in _LENGTHS and not (0 <= value < 0.5) or key in _LENGTHS[:3] and value <= 0:
+                raise ValueError(f"mechanism {self.name!r}: {key}={value} m is outside its range")
+        for slot, item in self.layout().items():
+            if item is None:
+                continue
+            pos, size, quat = item
+            z0 = self.axis_height if slot.startswith("slider") else 0.0
+            if slot.startswith("slider") and z0 + pos[2] - _half_height(slot, size, quat) < 0.005:
+                raise ValueError(f"mechanism {self.name!r}: {slot} would touch the table")
+        return self
+
+
+def _half_height(slot: str, size, quat) -> float:
+    if slot in ("base_tube", "slider_rod"):
+        return size[0]  # cylinders along y
+    if slot == "slider_stem":
+        return size[0] + size[1]  # vertical capsule
+    if slot == "slider_grip":
+        return size[0]  # capsule along x
+    return size[2]  # boxes
+
+
+# -- the five archetypes -------------------------------------------------------------------------------
+def _clamp_hanger(m: Mechanism) -> dict:
+    """A square bar on two posts with a clamp block sliding along it; a hanger hook stands on the block."""
+    a, w = m.axis_height, m.width
+    y_back = 0.05 * m.length / 0.32
+    bar_center = y_back - m.length / 2
+    block_h = m.slider_width / 2
+    return {
+        "base_main": ((0, bar_center, a), (w / 2, m.length / 2, w / 2), None),
+        "base_tube": None,
+        "base_foot_a": ((0, y_back - w / 2, (a - w / 2) / 2), (w * 0.6, w / 2, (a - w / 2) / 2), None),
+        "base_foot_b": ((0, y_back - m.length + w / 2, (a - w / 2) / 2), (w * 0.6, w / 2, (a - w / 2) / 2), None),
+        "slider_main": ((0, 0, 0), (m.slider_width / 2, m.slider_length / 2, block_h), None),
+        "slider_rod": ((m.slider_width / 2 + 0.004, 0, 0), (0.004, m.slider_length / 2 * 0.8, 0), _ALONG_Y),
+        "slider_stem": ((0, 0, block_h + m.stem_height / 2), (0.005, m.stem_height / 2, 0), None),
+        "slider_grip": ((0, 0, block_h + m.stem_height), (m.grip_radius, m.grip_length / 2, 0), _ALONG_X),
+    }
+
+
+def _deadbolt(m: Mechanism) -> dict:
+    """A bolt in a cylindrical housing fixed to a door-edge plate; a thumb knob rides on the bolt."""
+    a, r = m.axis_height, m.width / 2
+    y0 = 0.012  # the housing starts just behind the knob
+    plate_h = min(a, 1.6 * r)
+    return {
+        "base_main": ((0, y0 + m.length + 0.004, a), (2 * r, 0.004, plate_h), None),
+        "base_tube": ((0, y0 + m.length / 2, a), (r, m.length / 2, 0), _ALONG_Y),
+        "base_foot_a": ((0, y0 + m.length / 2, (a - r) / 2), (0.7 * r, 0.4 * m.length, (a - r) / 2), None),
+        "base_foot_b": ((0, -0.19, (a + r) / 2), (1.4 * r, 0.006, (a + r) / 2), None),  # strike plate
+        "slider_rod": ((0, m.slider_length / 2 - 0.004, 0), (m.slider_width / 2, m.slider_length / 2, 0), _ALONG_Y),
+        "slider_main": ((0, 0, m.slider_width / 2), (0.006, 0.006, 0.004), None),
+        "slider_stem": ((0, 0, m.slider_width / 2 + m.stem_height / 2), (0.0045, m.stem_height / 2, 0), None),
+        "slider_grip": ((0, 0, m.slider_width / 2 + m.stem_height), (m.grip_radius, m.grip_length / 2, 0), _ALONG_X),
+    }
+
+
+def _gas_spring(m: Mechanism) -> dict:
+    """A pressure tube on two saddles with an end fitting; the piston rod's eye carries a pin (the grip)."""
+    a, r = m.axis_height, m.width / 2
+    y0 = 0.02
+    eye = 0.5 * m.slider_width + 0.004
+    return {
+        "base_main": ((0, y0 + m.length + 0.01, a), (0.6 * r, 0.01, 0.6 * r), None),
+        "base_tube": ((0, y0 + m.length / 2, a), (r, m.length / 2, 0), _ALONG_Y),
+        "base_foot_a": ((0, y0 + 0.2 * m.length, (a - r) / 2), (r, 0.008, (a - r) / 2), None),
+        "base_foot_b": ((0, y0 + 0.8 * m.length, (a - r) / 2), (r, 0.008, (a - r) / 2), None),
+        "slider_rod": ((0, m.slider_length / 2, 0), (m.slider_width / 2, m.slider_length / 2, 0), _ALONG_Y),
+        "slider_main": ((0, 0, 0), (eye, eye, eye), None),
+        "slider_stem": ((0, 0, eye + m.stem_height / 2), (0.004, m.stem_height / 2, 0), None),
+        "slider_grip": ((0, 0, eye + m.stem_height), (m.grip_radius, m.grip_length / 2, 0), _ALONG_X),
+    }
+
+
+def _padlock(m: Mechanism) -> dict:
+    """A padlock lying on its side on a plinth; its U-shackle slides out of the lock body, the bow is the grip."""
+    a = m.axis_height
+    half_w, half_h = m.width / 2, 0.45 * m.width
+    y0 = 0.015
+    leg_x = 0.5 * m.grip_length
+    return {
+        "base_main": ((0, y0 + m.length / 2, a), (half_w, m.length / 2, half_h), None),
+        "base_tube": ((0, y0 + m.length + 0.002, a), (0.3 * half_w, 0.003, 0), _ALONG_Y),  # keyway
+        "base_foot_a": ((0, y0 + m.length / 2, (a - half_h) / 2), (0.8 * half_w, 0.4 * m.length, (a - half_h) / 2),
+                        None),
+        "base_foot_b": None,
+        "slider_rod": ((leg_x, m.slider_length / 2, 0), (m.slider_width / 2, m.slider_length / 2, 0), _ALONG_Y),
+        "slider_main": ((-leg_x, 0.3 * m.slider_length, 0), (m.slider_width / 2, 0.3 * m.slider_length,
+                                                               m.slider_width / 2), None),
+        "slider_stem": None,
+        "slider_grip": ((0, 0, m.stem_height), (m.grip_radius, m.grip_length / 2, 0), _ALONG_X),
+    }
+
+
+def _telescoping_slide(m: Mechanism) -> dict:
+    """A drawer slide lying flat: an outer channel on two brackets, the inner member rides on it and
+    extends toward -y; a pull tab with a bar stands on the inner member's front end."""
+    a, w = m.axis_height, m.width
+    ch = 0.3 * w  # channel half-height
+    y0 = 0.005
+    inner_h = 0.2 * m.slider_width
+    return {
+        "base_main": ((0, y0 + m.length / 2, a), (w / 2, m.length / 2, ch), None),
+        "base_tube": None,
+        "base_foot_a": ((0, y0 + 0.1 * m.length, (a - ch) / 2), (0.4 * w, 0.01, (a - ch) / 2), None),
+        "base_foot_b": ((0, y0 + 0.9 * m.length, (a - ch) / 2), (0.4 * w, 0.01, (a - ch) / 2), None),
+        "slider_main": ((0, m.slider_length / 2, ch + inner_h), (m.slider_width / 2, m.slider_length / 2, inner_h),
+                        None),
+        "slider_rod": None,
+        "slider_stem": ((0, 0.006, ch + 2 * inner_h + m.stem_height / 2), (0.005, m.stem_height / 2, 0), None),
+        "slider_grip": ((0, 0.006, ch + 2 * inner_h + m.stem_height), (m.grip_radius, m.grip_length / 2, 0),
+                        _ALONG_X),
+    }
+
+
+_LAYOUTS = {"clamp_hanger": _clamp_hanger, "deadbolt": _deadbolt, "gas_spring": _gas_spring, "padlock": _padlock,
+            "telescoping_slide": _telescoping_slide}
+
+SEEN_MECHANISMS: tuple[Mechanism, ...] = (
+    Mechanism("clamp_hanger", "clamp_hanger", axis_height=0.07, length=0.32, width=0.014, slider_length=0.03,
+              slider_width=0.026, stem_height=0.03, grip_length=0.03, grip_radius=0.007,
+              base_rgba=(0.6, 0.62, 0.65, 1), slider_rgba=(0.95, 0.5, 0.1, 1)),
+    Mechanism("deadbolt", "deadbolt", axis_height=0.05, length=0.12, width=0.03, slider_length=0.11,
+              slider_width=0.02, stem_height=0.025, grip_length=0.026, grip_radius=0.008,
+              base_rgba=(0.8, 0.65, 0.3, 1), slider_rgba=(0.85, 0.86, 0.9, 1)),
+    Mechanism("gas_spring", "gas_spring", axis_height=0.06, length=0.16, width=0.028, slider_length=0.18,
+              slider_width=0.01, stem_height=0.03, grip_length=0.022, grip_radius=0.009,
+              base_rgba=(0.12, 0.22, 0.5, 1), slider_rgba=(0.88, 0.9, 0.92, 1)),
+    Mechanism("padlock", "padlock", axis_height=0.06, length=0.06, width=0.05, slider_length=0.05,
+              slider_width=0.008, stem_height=0.0, grip_length=0.034, grip_radius=0.006,
+              base_rgba=(0.75, 0.12, 0.12, 1), slider_rgba=(0.8, 0.82, 0.85, 1)),
+    Mechanism("telescoping_slide", "telescoping_slide", axis_height=0.05, length=0.30, width=0.04,
+              slider_length=0.28, slider_width=0.03, stem_height=0.03, grip_length=0.035, grip_radius=0.007,
+              base_rgba=(0.7, 0.72, 0.6, 1), slider_rgba=(0.3, 0.55, 0.85, 1)),
+)
+
+UNSEEN_MECHANISMS: tuple[Mechanism, ...] = tuple(m.scaled(s) for m in SEEN_MECHANISMS for s in UNSEEN_SCALES)
+
+
+def mechanisms(split: str) -> tuple[Mechanism, ...]:
+    """The named mechanism set of a split: "seen" (5) or "unseen" (10: each seen one scaled by 0.9 and 1.1)."""
+    if split == "seen":
+        return SEEN_MECHANISMS
+    if split == "unseen":
+        return UNSEEN_MECHANISMS
+    raise ValueError(f"unknown split {split!r}; use 'seen' or 'unseen'")
+
+
+for _m in SEEN_MECHANISMS + UNSEEN_MECHANISMS:
+    _m.validate()
+
+
+@dataclass
+class LeverConfig:
+    episode_length: int = 250
+    up_velocity_weight: float = 2.0
+    finger_weight: float = 1.0
+    palm_weight: float = 1.0
+    distance_scale: float = 10.0
+    far_distance: float = 1.5
+    """d_f at or beyond which the `up` term is zero and the episode resets (m, summed over 5 tips)."""
+    success_bonus: float = 5.0
+    success_position: float = 0.15
+    reset_position: float = 0.17
+    slide_range: tuple[float, float] = (-0.016, 0.2)
+    slide_stiffness: float = 1.0
+    slide_damping: float = 0.5
+    slide_frictionloss: float = 1.5
+    surface_friction: float = 1.0
+    slider_mass: float = 1.0
+    palm_clearance: float = 0.025
+    """Palm surface height above the mechanism's top at the zero pose (m)."""
+    handle_reach: float = 0.05
+    """How far ahead of the index/middle knuckles (along the fingers) the handle sits (m)."""
+    handle_lateral: float = -0.011
+    """Sideways offset of the handle from the index/middle knuckle midpoint (m; -0.011 = under the middle finger)."""
+    palm_point: tuple[float, float, float] = (0.0, -0.02, 0.08)
+    """The palm point of d_p in the palm body's frame (the original: 0.08 along local z, -0.02 along local y)."""
+    hand_q_interval: float = 0.05
+    hand_v_interval: float = 0.1
+    hand_root_noise: float = 0.01
+
+
+class LeverTask(Task):
+    name = "lever"
+    gym_id = "VTDex-Lever-v0"
+    title = "Lever Sliding"
+    episode_length = 250
+    progress_label = "max slider position (m)"
+
+    @classmethod
+    def default_config(cls) -> LeverConfig:
+        return LeverConfig()
+
+    def objects(self, split: str) -> tuple[Mechanism, ...]:
+        return mechanisms(split)
+
+    # -- scene ------------------------------------------------------------------------------------
+    def build_spec(self, obj: Mechanism, env_config: EnvConfig) -> mujoco.MjSpec:
+        cfg = self.config
+        spec = scene.new_scene(env_config.timestep)
+        scene.add_table(spec)
+        top = scene.TABLE_HEIGHT
+        layout = obj.layout()
+        friction = [cfg.surface_friction, 0.005, 0.0001]
+        base = spec.worldbody.add_body(name="mechanism", pos=[0, 0, top])
+        slider = spec.worldbody.add_body(name="slider", pos=[0, 0, top + obj.axis_height])
+        slider.explicitinertial = True
+        slider.mass = cfg.slider_mass
+        slider.inertia = [1e-3, 1e-3, 1e-3]
+        slider.add_joint(name="slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=list(SLIDE_AXIS),
+                         range=list(cfg.slide_range), limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                         stiffness=cfg.slide_stiffness, springref=0.0, damping=cfg.slide_damping,
+                         frictionloss=cfg.slide_frictionloss)
+        types = {"base_main": BOX, "base_tube": CYLINDER, "base_foot_a": BOX, "base_foot_b": BOX,
+                 "slider_main": BOX, "slider_rod": CYLINDER, "slider_stem": CAPSULE, "slider_grip": CAPSULE}
+        for slot in BASE_SLOTS + SLIDER_SLOTS:
+            body, rgba = (base, obj.base_rgba) if slot in BASE_SLOTS else (slider, obj.slider_rgba)
+            geom = body.add_geom(name=slot, type=types[slot], rgba=list(rgba), friction=friction, mass=0.0,
+                                 density=0.0)
+            item = layout[slot]
+            if item is None:
+                hide(geom)
+                continue
+            pos, size, quat = item
+            geom.pos = list(pos)
+            geom.size = list(size) + [0.0] * (3 - len(size))
+            if quat is not None:
+                geom.quat = list(quat)
+        slider.add_site(name="handle", pos=list(layout["slider_grip"][0]), size=[0.004] * 3, group=5)
+        spec.add_exclude(bodyname1="mechanism", bodyname2="slider")  # the slider rides in / on its rail
+        knuckle = (-cfg.handle_reach, -cfg.handle_lateral)
+        pos, quat = scene.palm_down_mount(knuckle, top + obj.top + cfg.palm_clearance)
+        attach_hand(spec, "rh/", pos, quat)
+        for pad in PAD_NAMES:  # is there a contact with the slider inside pad i's sensing volume?
+            spec.add_sensor(name=f"slider_contact_{pad}", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                            objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"rh/robot0:touch_{pad}",
+                            reftype=mujoco.mjtObj.mjOBJ_BODY, refname="slider", intprm=[1, 1, 1])
+        ref = np.array([0.0, 0.0, top])
+        scene.add_camera(spec, "ego", np.array([0.3, -0.25, 0.3]) + ref, np.array([0.0, 0.0, 0.0]) + ref)
+        scene.add_camera(spec, "third", np.array([0.35, 0.3, 0.35]) + ref, np.array([0.0, -0.05, 0.05]) + ref)
+        return spec
+
+    def setup(self, env: VTDexEnv) -> None:
+        m = env.model
+        joint = m.joint("slide")
+        self.slide_q, self.slide_d = int(joint.qposadr[0]), int(joint.dofadr[0])
+        self.contact_adr = np.array([m.sensor_adr[m.sensor(f"slider_contact_{p}").id] for p in PAD_NAMES])
+        self.handle_site = m.site("handle").id
+        self.palm_body = m.body(hand_names(env.task.tactile_hand)["palm"]).id
+        self.mount_home = mount_homes(env)
+        # h: the handle point at reset (s = 0), fixed in the world for each object
+        h = []
+        for model in env.object_models:
+            data = mujoco.MjData(model)
+            mujoco.mj_kinematics(model, data)
+            h.append(data.site_xpos[model.site("handle").id].copy())
+        self.handle_home = np.array(h)[env.object_index]
+
+    # -- state access -------------------------------------------------------------------------------
+    def slider_position(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qpos[:, self.slide_q]
+
+    def slider_velocity(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qvel[:, self.slide_d]
+
+    def pads_on_slider(self, env: VTDexEnv) -> np.ndarray:
+        """(N, 20) bool: pad i has a contact with the slider (either geom order)."""
+        return env.sim["sensordata"][:, self.contact_adr] > 0
+
+    def handle_position(self, env: VTDexEnv) -> np.ndarray:
+        """Where the handle is now (world)."""
+        return env.sim["site_xpos"][:, self.handle_site]
+
+    def palm_point(self, env: VTDexEnv) -> np.ndarray:
+        pos = env.sim["xpos"][:, self.palm_body]
+        quat = env.sim["xquat"][:, self.palm_body]
+        offset = np.broadcast_to(np.asarray(self.config.palm_point, dtype=float), pos.shape)
+        return pos + quat_rotate(quat, offset)
+
+    def distances(self, env: VTDexEnv) -> tuple[np.ndarray, np.ndarray]:
+        """(d_f, d_p) to the reset handle point h."""
+        return fingertip_distance(env.tip_positions(), self.handle_home), \
+            np.linalg.norm(self.handle_home - self.palm_point(env), axis=1)
+
+    # -- reset --------------------------------------------------------------------------------------
+    def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
+        cfg = self.config
+        env.hand_state_reset(ids, cfg.hand_q_interval, cfg.hand_v_interval)
+        place_hands(env, ids, self.mount_home)
+        env.hand_root_noise(ids, cfg.hand_root_noise)
+        env.sim.qpos[ids, self.slide_q] = 0.0
+        env.sim.qvel[ids, self.slide_d] = 0.0
+
+    # -- reward, success, termination -----------------------------------------------------------------
+    def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:
+        cfg = self.config
+        d_f, d_p = self.distances(env)
+        return {
+            "up": up_term(self.slider_position(env), self.slider_velocity(env), d_f, cfg.far_distance,
+                          cfg.up_velocity_weight),
+            "fingers": cfg.finger_weight * proximity_term(d_f, cfg.distance_scale),
+            "palm": cfg.palm_weight * proximity_term(d_p, cfg.distance_scale),
+            "success": cfg.success_bonus * env.success_buf.astype(np.float64),
+        }
+
+    def success(self, env: VTDexEnv) -> np.ndarray:
+        return self.slider_position(env) > self.config.success_position
+
+    def terminated(self, env: VTDexEnv) -> np.ndarray:
+        d_f, _ = self.distances(env)
+        return (self.slider_position(env) > self.config.reset_position) | (d_f >= self.config.far_distance)
+
+    def progress(self, env: VTDexEnv) -> np.ndarray:
+        return self.slider_position(env).copy()
+
+    def privileged(self, env: VTDexEnv) -> np.ndarray:
+        """s, ds/dt, touching, handle in the palm frame (3), h - palm point (3), tips - handle (15)."""
+        s, ds = self.slider_position(env), self.slider_velocity(env)
+        handle = self.handle_position(env)
+        palm_pos = env.sim["xpos"][:, self.palm_body]
+        palm_quat = env.sim["xquat"][:, self.palm_body]
+        tips = env.tip_positions()
+        return np.concatenate([
+            s[:, None], ds[:, None],
+            self.pads_on_slider(env).any(axis=1, keepdims=True).astype(np.float64),
+            quat_rotate_inverse(palm_quat, handle - palm_pos),
+            self.handle_home - self.palm_point(env),
+            (tips - handle[:, None, :]).reshape(env.num_envs, -1),
+        ], axis=1)
+
+
+def fingertip_distance(tips: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """d_f = sum over the five tips of |h - tip|; tips (N, 5, 3), h (N, 3)."""
+    return np.linalg.norm(h[:, None, :] - tips, axis=2).sum(axis=1)
+
+
+def up_term(s: np.ndarray, ds: np.ndarray, d_f: np.ndarray, far: float = 1.5, velocity_weight: float = 2.0) -> np.ndarray:
+    """s + 2 ds/dt while the fingers are near (d_f < far), else 0."""
+    return np.where(d_f < far, s + velocity_weight * ds, 0.0)
+
+
+def proximity_term(d: np.ndarray, scale: float = 10.0) -> np.ndarray:
+    return np.exp(-scale * d)
+
+
+__all__ = ["LeverConfig", "LeverTask", "Mechanism", "mechanisms", "fingertip_distance", "up_term", "proximity_term"]

@@ -44,16 +44,36 @@ def cmd_tasks(args) -> int:
 
 
 def cmd_methods(args) -> int:
-    from .models.methods import METHODS
+    from .models.methods import method_table
 
-    rows = [{"method": m.name, "modalities": list(m.modalities), "pretrained": m.pretrained,
-             "description": m.description} for m in METHODS.values()]
+    rows = method_table()
     if args.json:
         print(json.dumps(rows, indent=2))
-    else:
-        for r in rows:
-            print(f"{r['method']:6s} {'+'.join(r['modalities']):18s} {r['description']}")
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"vtdexmanip methods ({len(rows)})")
+    for col in ("method", "paper name", "modalities", "vision", "tactile", "pretrained", "joint", "frozen",
+                "latent", "weights"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(r["method"], r["display"], "+".join(r["modalities"]), str(r["vision_encoder"] or "-"),
+                      str(r["tactile_encoder"] or "-"), "yes" if r["pretrained"] else "no",
+                      "yes" if r["joint_pretraining"] else "no", "yes" if r["frozen"] else "no",
+                      str(r["feature_dim"] or "raw"), r["weights"])
+    Console(width=160).print(table)
     return 0
+
+
+def _weights_dict(items) -> dict:
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--weights expects NAME=PATH (e.g. vt_mae=runs/pretrain/encoder.pt), got {item!r}")
+        name, path = item.split("=", 1)
+        out[name.strip()] = path.strip()
+    return out
 
 
 def cmd_train(args) -> int:
@@ -61,7 +81,10 @@ def cmd_train(args) -> int:
 
     cfg = RunConfig(task=args.task, method=args.method, seed=args.seed, preset=args.preset, num_envs=args.num_envs,
                     iterations=args.iterations, nthread=args.threads, tactile=_tactile_dict(args), out=args.out,
-                    max_minutes=args.max_minutes)
+                    max_minutes=args.max_minutes, privileged=not args.no_privileged,
+                    objects=tuple(args.object) if args.object else None, camera=args.camera,
+                    image_size=args.image_size, render_workers=args.render_workers,
+                    weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16)
     trainer = train(cfg, resume=args.resume, quiet=args.quiet)
     _print_curve_summary(trainer.history_path)
     print(f"run folder: {trainer.run_dir}")
@@ -85,8 +108,21 @@ def _print_curve_summary(history_path: str) -> None:
 def cmd_eval(args) -> int:
     from .rl.evaluate import evaluate
 
+    overrides = None
+    if any(v is not None for v in (args.tac_threshold, args.tac_noise, args.tac_hysteresis, args.mask)):
+        from .rl.train import run_config_from_dir
+
+        overrides = dict(run_config_from_dir(args.run_dir).tactile)
+        if args.tac_threshold is not None:
+            overrides["threshold"] = args.tac_threshold
+        if args.tac_noise is not None:
+            overrides["noise_std"] = args.tac_noise
+        if args.tac_hysteresis is not None:
+            overrides["hysteresis"] = tuple(args.tac_hysteresis)
+        if args.mask is not None:
+            overrides["mask"] = args.mask
     result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
-                      seed=args.seed)
+                      seed=args.seed, tactile=overrides)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -102,7 +138,7 @@ def cmd_eval(args) -> int:
             table.add_row(sp, name, f"{100 * o['success_rate']:.1f}%", f"{o['mean_progress_max']:.2f}")
         table.add_row(sp, "[b]all[/b]", f"[b]{100 * res['success_rate']:.1f}%[/b]", "")
     Console().print(table)
-    print(f"written: {os.path.join(args.run_dir, 'eval.json')}")
+    print(f"written: {result['file']}")
     return 0
 
 
@@ -137,6 +173,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="run folder (default runs/<task>/<method>/seed<k>)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this wall time (checkpointed)")
+    p.add_argument("--object", action="append", default=None,
+                   help="object name or a user mesh (.obj/.stl) / MJCF (.xml) path; repeatable")
+    p.add_argument("--no-privileged", action="store_true", help="hand-over: the actor sees no privileged state")
+    p.add_argument("--camera", default="ego", choices=["ego", "arm", "third"])
+    p.add_argument("--image-size", type=int, default=None, help="render size (default 224 paper, 112 quick)")
+    p.add_argument("--render-workers", type=int, default=0, help="rendering processes (0 = in this process)")
+    p.add_argument("--weights", action="append", default=None, metavar="NAME=PATH",
+                   help="encoder weights, e.g. vt_mae=runs/pretrain/encoder.pt (default ~/.cache/vtdexmanip/weights)")
+    p.add_argument("--random-weights", action="store_true", help="untrained encoders (smoke tests only)")
+    p.add_argument("--bf16", action="store_true", help="bf16 autocast for frozen encoders")
     p.add_argument("--quiet", action="store_true")
     _tactile_args(p)
     p.set_defaults(func=cmd_train)
@@ -148,6 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--seed", type=int, default=12345)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--tac-threshold", type=float, default=None, help="override the run's pad threshold (N)")
+    p.add_argument("--tac-noise", type=float, default=None, help="Gaussian force noise at evaluation (N)")
+    p.add_argument("--tac-hysteresis", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None)
+    p.add_argument("--mask", choices=["vis", "tac"], default=None, help="zero one modality at deployment")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("view", help="render a task scene to a PNG")

@@ -13,22 +13,37 @@ from ..tasks.base import VTDexEnv
 
 
 class RslRlVecEnv(VecEnv):
-    def __init__(self, env: VTDexEnv, groups: tuple[str, ...] | None = None, device: str = "cpu"):
+    def __init__(self, env: VTDexEnv, groups: tuple[str, ...] | None = None, device: str = "cpu", pipeline=None):
+        """`groups`: the policy's groups after `pipeline` (frozen encoders turning images/tactile into features)."""
         self.env = env
+        self.pipeline = pipeline
         self.num_envs = env.num_envs
         self.num_actions = env.num_actions
         self.max_episode_length = env.episode_length
         self.device = device
         self.cfg = {"task": env.task.name, "num_envs": env.num_envs}
         self.groups = tuple(groups) if groups else tuple(env.single_observation_space.keys())
+        self.env_groups = self._env_groups()
         obs, _ = env.reset(seed=env.cfg.seed)
         self._obs = self._to_td(obs)
         self.episode_length_buf = torch.from_numpy(env.progress_buf)  # shares memory with the env
         self.finished = {k: deque(maxlen=200) for k in ("return", "length", "success", "progress_max")}
 
+    def _env_groups(self) -> tuple[str, ...]:
+        if self.pipeline is None or not self.pipeline.active:
+            return self.groups
+        needed = set(g for g in self.groups if g in self.env.single_observation_space.keys())
+        needed |= {"tactile"} if "tactile" in self.env.single_observation_space.keys() else set()
+        if "image" in self.env.single_observation_space.keys():
+            needed.add("image")
+        return tuple(sorted(needed))
+
     def _to_td(self, obs: dict[str, np.ndarray]) -> TensorDict:
-        return TensorDict({k: torch.from_numpy(obs[k]).to(self.device) for k in self.groups},
-                          batch_size=[self.num_envs], device=self.device)
+        td = TensorDict({k: torch.from_numpy(obs[k]).to(self.device) for k in self.env_groups},
+                        batch_size=[self.num_envs], device=self.device)
+        if self.pipeline is not None and self.pipeline.active:
+            td = self.pipeline(td)
+        return td.select(*self.groups)
 
     def get_observations(self) -> TensorDict:
         return self._obs

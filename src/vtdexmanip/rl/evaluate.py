@@ -7,16 +7,17 @@ import os
 import numpy as np
 import torch
 
-from .adapter import RslRlVecEnv
-from .train import Trainer, atomic_write_json, load_checkpoint, make_env, run_config_from_dir
+from .train import Trainer, atomic_write_json, build_run_env, load_checkpoint, run_config_from_dir
 
 
 def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: int | None = None,
-             seed: int = 12345, checkpoint: str | None = None) -> dict:
+             seed: int = 12345, checkpoint: str | None = None, tactile: dict | None = None) -> dict:
     """Roll out the mean action until `episodes` episodes per object have finished.
 
-    Success is the latched success of each finished episode. Returns and writes
-    ``RUN_DIR/eval.json``: success rate per object and per split.
+    Success is the latched success of each finished episode. `tactile` overrides the run's
+    tactile options at evaluation (noise, hysteresis, threshold, masking a modality). Returns
+    and writes ``RUN_DIR/eval.json`` (or ``eval_<tag>.json`` when options are overridden):
+    success rate per object and per split.
     """
     if split not in ("seen", "unseen", "both"):
         raise ValueError(f"split must be seen, unseen or both, got {split!r}")
@@ -30,13 +31,12 @@ def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: i
     policy.eval()
     splits = ["seen", "unseen"] if split == "both" else [split]
     result = {"run": run_dir, "task": cfg.task, "method": cfg.method, "iteration": int(state["iteration"]),
-              "episodes_per_object": episodes, "seed": seed, "splits": {}}
+              "episodes_per_object": episodes, "seed": seed, "tactile": tactile or cfg.tactile, "splits": {}}
     for sp in splits:
         names = trainer.env.task.object_names(sp)
         n_env = num_envs or max(len(names), min(64, len(names) * episodes))
         n_env = int(np.ceil(n_env / len(names)) * len(names))  # the same number of envs per object
-        env = make_env(cfg.task, n_env, seed, sp, cfg.nthread, cfg.tactile)
-        vec = RslRlVecEnv(env, groups=trainer.groups)
+        env, vec, _ = build_run_env(cfg, n_env, seed, sp, tactile=tactile)
         obs = vec.get_observations()
         counts = np.zeros(len(names), dtype=int)
         succ = np.zeros(len(names), dtype=int)
@@ -57,5 +57,8 @@ def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: i
                           "mean_progress_max": float(np.mean(progress[i]))} for i, n in enumerate(names)}
         result["splits"][sp] = {"success_rate": float(succ.sum() / counts.sum()), "episodes": int(counts.sum()),
                                 "objects": per_object}
-    atomic_write_json(os.path.join(run_dir, "eval.json"), result)
+    name = "eval.json" if tactile is None else "eval_" + "_".join(f"{k}={v}" for k, v in sorted(tactile.items())
+                                                                   if v is not None).replace(" ", "") + ".json"
+    atomic_write_json(os.path.join(run_dir, name), result)
+    result["file"] = os.path.join(run_dir, name)
     return result

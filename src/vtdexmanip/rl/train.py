@@ -73,6 +73,16 @@ class RunConfig:
     """For tasks whose original actor saw privileged state (hand-over): keep feeding it."""
     objects: tuple[str, ...] | None = None
     """Train on these objects (names or user mesh paths) instead of the seen split."""
+    camera: str = "ego"
+    """Viewpoint of vision methods: ego, arm or third (state-only methods render nothing)."""
+    image_size: int | None = None
+    """Render size; default 224 (paper) or 112 (quick, encoders see their sin-cos grid recomputed)."""
+    render_workers: int = 0
+    weights: dict = field(default_factory=dict)
+    """Encoder weight files by name (vt_mae, v_mae, t_mae, mvp, voltron, r3m, clip, resnet18)."""
+    random_weights: bool = False
+    """Build pretrained encoders with random weights (smoke tests only; results are meaningless)."""
+    bf16: bool = False
 
     def resolved_preset(self) -> PPOPreset:
         if self.preset not in PRESETS:
@@ -83,6 +93,11 @@ class RunConfig:
         if self.iterations is not None:
             p.iterations = self.iterations
         return p
+
+    def resolved_image_size(self) -> int:
+        if self.image_size is not None:
+            return self.image_size
+        return 224 if self.preset == "paper" else 112
 
     def run_dir(self) -> str:
         return self.out or os.path.join("runs", self.task, self.method, f"seed{self.seed}")
@@ -118,11 +133,32 @@ def _json_default(o):
 
 
 def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthread: int = 0,
-             tactile: dict | None = None, objects=None) -> VTDexEnv:
+             tactile: dict | None = None, objects=None, camera: str | None = None, image_size: int = 224,
+             render_workers: int = 0) -> VTDexEnv:
     task = make_task(task_name)
-    cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread,
-                    tactile=TactileConfig(**(tactile or {})), objects=tuple(objects) if objects else None)
+    tac = dict(tactile or {})
+    if "hysteresis" in tac and tac["hysteresis"] is not None:
+        tac["hysteresis"] = tuple(tac["hysteresis"])
+    cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread, tactile=TactileConfig(**tac),
+                    objects=tuple(objects) if objects else None, camera=camera, image_size=image_size,
+                    render_workers=render_workers)
     return VTDexEnv(task, cfg)
+
+
+def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "seen", tactile: dict | None = None,
+                  objects=None):
+    """The env, the frozen-feature pipeline and the rsl_rl adapter of a run's method."""
+    from ..models.encoders import FeaturePipeline
+
+    method = get_method(config.method)
+    size = config.resolved_image_size()
+    env = make_env(config.task, num_envs, seed, split, config.nthread,
+                   config.tactile if tactile is None else tactile, objects,
+                   camera=config.camera if method.needs_images else None, image_size=size,
+                   render_workers=config.render_workers)
+    pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
+    groups = policy_groups(config.method, type(env.task), config.privileged)
+    return env, RslRlVecEnv(env, groups=groups, pipeline=pipeline), groups
 
 
 def policy_groups(method_name: str, task_cls, privileged: bool = True) -> list[str]:
@@ -137,9 +173,13 @@ def rsl_train_cfg(preset: PPOPreset, method_name: str, groups: list[str] | None 
     from rsl_rl.models import MLPModel
     from rsl_rl.modules.distribution import GaussianDistribution
 
+    from .policy import FusionModel
+
     method = get_method(method_name)
-    model_class = method.model_class or MLPModel
-    common = {"class_name": model_class, "hidden_dims": list(preset.hidden_dims), "activation": "elu"}
+    common = {"class_name": MLPModel, "hidden_dims": list(preset.hidden_dims), "activation": "elu"}
+    if method.name != "base":
+        common["class_name"] = FusionModel
+        common["tactile_encoder"] = "linear" if method.tactile == "linear" else "mlp"
     return {
         "num_steps_per_env": preset.num_steps_per_env,
         "save_interval": preset.save_interval,
@@ -172,10 +212,8 @@ class Trainer:
         os.makedirs(self.ckpt_dir, exist_ok=True)
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
-        self.env = make_env(config.task, self.preset.num_envs, config.seed, "seen", config.nthread, config.tactile,
-                            objects=config.objects)
-        self.groups = policy_groups(config.method, type(self.env.task), config.privileged)
-        self.vec = RslRlVecEnv(self.env, groups=self.groups)
+        self.env, self.vec, self.groups = build_run_env(config, self.preset.num_envs, config.seed, "seen",
+                                                        objects=config.objects)
         from rsl_rl.algorithms import PPO
 
         self.train_cfg = rsl_train_cfg(self.preset, config.method, self.groups)

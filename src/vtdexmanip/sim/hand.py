@@ -189,15 +189,21 @@ def add_pads(spec: mujoco.MjSpec, prefix: str = "robot0:") -> None:
 
 
 def attach_hand(
-    scene: mujoco.MjSpec, prefix: str, pos, quat, mocap: bool = True, with_pads: bool = True
+    scene: mujoco.MjSpec, prefix: str, pos, quat, mocap: bool = True, with_pads: bool = True,
+    gravity_compensation: bool = True,
 ) -> mujoco.MjsBody:
     """Attach one hand to `scene` under a mount body at (pos, quat).
 
     Element names become ``{prefix}robot0:...``. With `mocap` the mount is a mocap body so
-    that each simulation of a batch can move its hand root (reset noise).
+    that each simulation of a batch can move its hand root (reset noise). With
+    `gravity_compensation` the hand's links do not feel gravity, as the benchmark's hand
+    asset (``disable_gravity=True``).
     """
     base = scene.worldbody.add_body(name=f"{prefix}mount", pos=list(pos), quat=list(quat), mocap=mocap)
     child = hand_spec(with_pads=with_pads)
+    if gravity_compensation:
+        for body in child.bodies:
+            body.gravcomp = 1.0
     for name in ("timestep", "iterations", "ls_iterations", "integrator", "cone"):
         setattr(child.option, name, getattr(scene.option, name))
     frame = base.add_frame()

@@ -11,7 +11,7 @@ TABLE_HALF = (0.5, 0.5, 0.3)
 # Hand-frame facts of the gymnasium-robotics Shadow Hand at zero joint angles (metres, in the
 # frame of `robot0:hand mount`): fingers along +z, palm normal along -y, thumb toward +x.
 HAND_KNUCKLE_MID = np.array([0.022, 0.01, 0.387])  # midway between the index and middle knuckles
-HAND_PALM_SURFACE_Y = -0.0111
+HAND_PALM_SURFACE_Y = -0.0011  # palm collision box face: palm body at y=+0.01, box half-size 0.0111
 
 
 def new_scene(timestep: float, iterations: int = 30, ls_iterations: int = 15) -> mujoco.MjSpec:

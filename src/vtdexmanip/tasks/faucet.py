@@ -14,13 +14,14 @@ theta > 6.15 rad; timeout at 500 steps.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from ..sim import scene
-from ..sim.faucets import NUM_ARMS, Faucet, faucets
+from ..sim.faucets import NUM_ARMS, SEEN_FAUCETS, Faucet, faucets
 from ..sim.hand import PAD_NAMES, attach_hand, hand_names
 from .base import EnvConfig, Task, VTDexEnv
 
@@ -96,6 +97,37 @@ def quat_rotate(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     return vec + w * t + np.cross(u, t)
 
 
+@dataclass(frozen=True)
+class UserFaucet:
+    """A faucet whose handle is a user mesh / MJCF object (see `FaucetTask.user_object`).
+
+    The handle turns about the vertical axis through its bounding-box centre and rests on the
+    bonnet of `tap` (a seen faucet whose own handle is not built). Its model layout differs from
+    the procedural faucets', so an env runs either user faucets of one file or named faucets.
+    """
+
+    name: str
+    tap: Faucet
+    handle: object  # sim.user_objects.UserObject
+
+    @property
+    def half_height(self) -> float:
+        return float(self.handle.half_extents[2])
+
+    @property
+    def hub_radius(self) -> float:
+        """Where the knuckles go: the smaller horizontal half-extent, as for a hub."""
+        return float(min(self.handle.half_extents[:2]))
+
+    @property
+    def grip_height(self) -> float:
+        return self.tap.column_height + self.half_height
+
+    @property
+    def handle_top(self) -> float:
+        return self.tap.column_height + 2.0 * self.half_height
+
+
 def mount_homes(env: VTDexEnv) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per-env home pose (pos (N, 3), quat (N, 4)) of each hand's mocap mount, read from each env's own model.
 
@@ -131,21 +163,34 @@ class FaucetTask(Task):
     def objects(self, split: str) -> tuple[Faucet, ...]:
         return faucets(split)
 
+    def user_object(self, path: str) -> UserFaucet:
+        """A faucet with the user's mesh / MJCF object as its handle (mass: the seen handles' 0.15 kg)."""
+        from ..sim.user_objects import load_user_object
+
+        tap = SEEN_FAUCETS[0]
+        return UserFaucet(name=os.path.basename(path), tap=tap, handle=load_user_object(path, mass=tap.handle_mass))
+
     # -- scene ------------------------------------------------------------------------------------
-    def build_spec(self, obj: Faucet, env_config: EnvConfig) -> mujoco.MjSpec:
+    def build_spec(self, obj: Faucet | UserFaucet, env_config: EnvConfig) -> mujoco.MjSpec:
         cfg = self.config
         spec = scene.new_scene(env_config.timestep)
+        spec.compiler.degree = False  # joint ranges below are in radians (MjSpec's default unit is degrees)
         scene.add_table(spec)
         top = scene.TABLE_HEIGHT
-        self._add_tap(spec, obj, top)
-        self._add_handle(spec, obj, top)
+        if isinstance(obj, UserFaucet):
+            self._add_tap(spec, obj.tap, top)
+            self._add_user_handle(spec, obj, top)
+        else:
+            self._add_tap(spec, obj, top)
+            self._add_handle(spec, obj, top)
         spec.add_exclude(bodyname1="faucet", bodyname2="handle")  # the hub rests on the bonnet
-        pos, quat = scene.palm_down_mount((-(obj.hub_radius + cfg.knuckle_offset), 0.0), top + obj.handle_top + cfg.palm_clearance)
+        pos, quat = scene.palm_down_mount((-(obj.hub_radius + cfg.knuckle_offset), 0.0),
+                                          top + obj.handle_top + cfg.palm_clearance)
         attach_hand(spec, "rh/", pos, quat)
-        for pad in PAD_NAMES:  # is there a contact with the handle inside pad i's sensing volume?
+        for pad in PAD_NAMES:  # a contact with the handle (subtree) inside pad i's volume?
             spec.add_sensor(name=f"handle_contact_{pad}", type=mujoco.mjtSensor.mjSENS_CONTACT,
                             objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"rh/robot0:touch_{pad}",
-                            reftype=mujoco.mjtObj.mjOBJ_BODY, refname="handle", intprm=[1, 1, 1])
+                            reftype=mujoco.mjtObj.mjOBJ_XBODY, refname="handle", intprm=[1, 1, 1])
         ref = np.array([0.0, 0.0, top])
         scene.add_camera(spec, "ego", np.array([0.4, -0.4, 0.5]) + ref, np.array([0.0, 0.0, 0.05]) + ref)
         scene.add_camera(spec, "third", np.array([-0.05, 0.45, 0.45]) + ref, np.array([0.02, 0.0, 0.1]) + ref)
@@ -172,14 +217,25 @@ class FaucetTask(Task):
         tap.add_geom(name="faucet_outlet", type=CYLINDER, size=[0.8 * f.spout_radius, f.outlet_length / 2, 0],
                      pos=tip.tolist(), rgba=rgba, friction=friction)
 
+    def _add_handle_body(self, spec: mujoco.MjSpec, z: float) -> mujoco.MjsBody:
+        cfg = self.config
+        handle = spec.worldbody.add_body(name="handle", pos=[0, 0, z])
+        handle.add_joint(name="handle_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
+                         range=[0, 2 * math.pi], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                         damping=cfg.handle_damping, frictionloss=cfg.handle_frictionloss)
+        return handle
+
+    def _add_user_handle(self, spec: mujoco.MjSpec, f: UserFaucet, top: float) -> None:
+        # the user geometry is centred on its bounding box: the body origin is the box centre
+        handle = self._add_handle_body(spec, top + f.grip_height)
+        f.handle.add_geoms(handle, "user_", condim=4, friction=[self.config.handle_friction, 0.02, 0.001])
+        handle.add_site(name="handle_grip", pos=[0, 0, 0], size=[0.004] * 3, group=5)
+
     def _add_handle(self, spec: mujoco.MjSpec, f: Faucet, top: float) -> None:
         cfg = self.config
         rgba = list(f.handle_rgba)
         friction = [cfg.handle_friction, 0.02, 0.001]
-        handle = spec.worldbody.add_body(name="handle", pos=[0, 0, top + f.column_height])
-        handle.add_joint(name="handle_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
-                         range=[0, 2 * math.pi], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-                         damping=cfg.handle_damping, frictionloss=cfg.handle_frictionloss)
+        handle = self._add_handle_body(spec, top + f.column_height)
         # masses split by volume so that the total is handle_mass and the inertia follows the shape
         r0 = 0.5 * f.hub_radius  # arms start inside the hub
         arm_half = 0.5 * (f.arm_length - f.arm_radius - r0)
@@ -289,4 +345,4 @@ def tip_height_term(tip_z: np.ndarray, target_z: np.ndarray) -> np.ndarray:
     return np.exp(-10.0 * np.sum(np.abs(target_z[:, None] - tip_z), axis=1))
 
 
-__all__ = ["FaucetConfig", "FaucetTask", "mount_homes", "place_hands", "angle_term", "velocity_term", "tip_height_term"]
+__all__ = ["FaucetConfig", "FaucetTask", "UserFaucet", "mount_homes", "place_hands", "angle_term", "velocity_term", "tip_height_term"]

@@ -25,7 +25,9 @@ wood_block, meat_can, lemon (the original's five YCB objects); unseen tennis_bal
 rubber_duck. Every object has `NUM_SLOTS` = 4 geoms (unused ones massless, invisible, colliding with
 nothing) and its body frame is its inertial frame (`principal_frame`), so all objects compile to one
 MjData layout and a batch runs a different object per simulation. Object poses (observation, reward,
-goal) are poses of that frame.
+goal) are poses of that frame. `HandoverTask.user_object(path)` wraps a user mesh / MJCF file
+(`sim/user_objects.py`, scale 1, the file's own mass or density 500 kg/m^3) the same way; its layout
+differs from the built-ins', so it runs in an env of its own (or with copies of itself).
 
 The goal pose is held by a mocap body ``goal`` (so it is part of the saved simulation state). Its
 geoms copy the object's shape but are in geom group 5 with collisions off: the scene cameras

@@ -16,6 +16,7 @@ Success: s > 0.15 m (latched). Reset: s > 0.17 m, d_f >= 1.5 m, or timeout at 25
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import asdict, dataclass, replace
 
 import mujoco
@@ -29,6 +30,7 @@ from .faucet import BOX, CAPSULE, CYLINDER, hide, mount_homes, place_hands, quat
 KINDS = ("clamp_hanger", "deadbolt", "gas_spring", "padlock", "telescoping_slide")
 UNSEEN_SCALES = (0.9, 1.1)
 SLIDE_AXIS = (0.0, -1.0, 0.0)
+USER_HANDLE_SHARE = 0.1  # of the slider's mass carried by a user handle
 BASE_SLOTS = ("base_main", "base_tube", "base_foot_a", "base_foot_b")  # box, cylinder, box, box
 SLIDER_SLOTS = ("slider_main", "slider_rod", "slider_stem", "slider_grip")  # box, cylinder, capsule, capsule
 _ALONG_Y = [math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0]  # turns local z onto +y
@@ -67,27 +69,19 @@ class Mechanism:
         return _LAYOUTS[self.kind](self)
 
     @property
-    def grip_z(self) -> float:
-        """Height of the grip's centre above the sliding axis."""
-        pos = self.layout()["slider_grip"][0]
-        return pos[2]
+    def handle_offset(self) -> tuple[float, float, float]:
+        """The handle point (the grip's centre) in the slider's frame."""
+        return tuple(self.layout()["slider_grip"][0])
 
     @property
     def handle_height(self) -> float:
         """Height of the handle point above the table."""
-        return self.axis_height + self.grip_z
+        return self.axis_height + self.handle_offset[2]
 
     @property
     def top(self) -> float:
         """Highest point of the mechanism above the table (at s = 0)."""
-        out = 0.0
-        for slot, item in self.layout().items():
-            if item is None:
-                continue
-            pos, size, quat = item
-            z0 = self.axis_height if slot.startswith("slider") else 0.0
-            out = max(out, z0 + pos[2] + _half_height(slot, size, quat))
-        return out
+        return _layout_top(self.layout(), self.axis_height)
 
     def validate(self) -> "Mechanism":
         if self.kind not in KINDS:
@@ -103,6 +97,73 @@ class Mechanism:
             if slot.startswith("slider") and z0 + pos[2] - _half_height(slot, size, quat) < 0.005:
                 raise ValueError(f"mechanism {self.name!r}: {slot} would touch the table")
         return self
+
+
+@dataclass(frozen=True)
+class UserMechanism:
+    """A telescoping slide whose pull handle is a user mesh / MJCF object (see `LeverTask.user_object`).
+
+    The object stands on the inner member's front end (its bounding box's bottom on the member's
+    top) in place of the procedural tab and bar; the slider's total mass stays `slider_mass`. Its
+    model layout differs from the procedural mechanisms', so an env runs either user objects of one
+    file or named mechanisms.
+    """
+
+    name: str
+    rail: Mechanism
+    handle: object  # sim.user_objects.UserObject
+
+    @property
+    def kind(self) -> str:
+        return self.rail.kind
+
+    @property
+    def axis_height(self) -> float:
+        return self.rail.axis_height
+
+    @property
+    def base_rgba(self):
+        return self.rail.base_rgba
+
+    @property
+    def slider_rgba(self):
+        return self.rail.slider_rgba
+
+    def layout(self) -> dict[str, tuple | None]:
+        out = dict(self.rail.layout())
+        out["slider_stem"] = out["slider_grip"] = None
+        return out
+
+    @property
+    def handle_offset(self) -> tuple[float, float, float]:
+        pos, size, _ = self.rail.layout()["slider_main"]
+        return (0.0, 0.006, pos[2] + size[2] + float(self.handle.half_extents[2]))
+
+    @property
+    def handle_height(self) -> float:
+        return self.axis_height + self.handle_offset[2]
+
+    @property
+    def top(self) -> float:
+        return max(_layout_top(self.layout(), self.axis_height), self.handle_height + float(self.handle.half_extents[2]))
+
+
+def _layout_top(layout: dict, axis_height: float) -> float:
+    out = 0.0
+    for slot, item in layout.items():
+        if item is not None:
+            pos, size, quat = item
+            z0 = axis_height if slot.startswith("slider") else 0.0
+            out = max(out, z0 + pos[2] + _half_height(slot, size, quat))
+    return out
+
+
+def _volume(slot: str, size) -> float:
+    if slot in ("base_tube", "slider_rod"):
+        return math.pi * size[0] ** 2 * 2 * size[1]
+    if slot in ("slider_stem", "slider_grip"):
+        return math.pi * size[0] ** 2 * 2 * size[1] + 4.0 / 3.0 * math.pi * size[0] ** 3
+    return 8.0 * size[0] * size[1] * size[2]
 
 
 def _half_height(slot: str, size, quat) -> float:
@@ -292,18 +353,28 @@ class LeverTask(Task):
         return mechanisms(split)
 
     # -- scene ------------------------------------------------------------------------------------
-    def build_spec(self, obj: Mechanism, env_config: EnvConfig) -> mujoco.MjSpec:
+    def user_object(self, path: str) -> UserMechanism:
+        """A telescoping slide with the user's mesh / MJCF object as its pull handle (USER_HANDLE_SHARE of the slider's mass)."""
+        from ..sim.user_objects import load_user_object
+
+        rail = SEEN_MECHANISMS[KINDS.index("telescoping_slide")]
+        handle = load_user_object(path, mass=USER_HANDLE_SHARE * self.config.slider_mass)
+        return UserMechanism(name=os.path.basename(path), rail=rail, handle=handle)
+
+    def build_spec(self, obj: Mechanism | UserMechanism, env_config: EnvConfig) -> mujoco.MjSpec:
         cfg = self.config
         spec = scene.new_scene(env_config.timestep)
+        spec.compiler.degree = False  # joint ranges below are in radians (MjSpec's default unit is degrees)
         scene.add_table(spec)
         top = scene.TABLE_HEIGHT
         layout = obj.layout()
         friction = [cfg.surface_friction, 0.005, 0.0001]
         base = spec.worldbody.add_body(name="mechanism", pos=[0, 0, top])
         slider = spec.worldbody.add_body(name="slider", pos=[0, 0, top + obj.axis_height])
-        slider.explicitinertial = True
-        slider.mass = cfg.slider_mass
-        slider.inertia = [1e-3, 1e-3, 1e-3]
+        user = isinstance(obj, UserMechanism)
+        # the slider's mass is split over its visible geoms by volume (a user handle has its own share)
+        volumes = {slot: _volume(slot, layout[slot][1]) for slot in SLIDER_SLOTS if layout[slot] is not None}
+        own_mass = cfg.slider_mass - (obj.handle.mass if user else 0.0)
         slider.add_joint(name="slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=list(SLIDE_AXIS),
                          range=list(cfg.slide_range), limited=mujoco.mjtLimited.mjLIMITED_TRUE,
                          stiffness=cfg.slide_stiffness, springref=0.0, damping=cfg.slide_damping,
@@ -312,7 +383,8 @@ class LeverTask(Task):
                  "slider_main": BOX, "slider_rod": CYLINDER, "slider_stem": CAPSULE, "slider_grip": CAPSULE}
         for slot in BASE_SLOTS + SLIDER_SLOTS:
             body, rgba = (base, obj.base_rgba) if slot in BASE_SLOTS else (slider, obj.slider_rgba)
-            geom = body.add_geom(name=slot, type=types[slot], rgba=list(rgba), friction=friction, mass=0.0,
+            mass = own_mass * volumes[slot] / sum(volumes.values()) if slot in volumes else 0.0
+            geom = body.add_geom(name=slot, type=types[slot], rgba=list(rgba), friction=friction, mass=mass,
                                  density=0.0)
             item = layout[slot]
             if item is None:
@@ -323,15 +395,21 @@ class LeverTask(Task):
             geom.size = list(size) + [0.0] * (3 - len(size))
             if quat is not None:
                 geom.quat = list(quat)
-        slider.add_site(name="handle", pos=list(layout["slider_grip"][0]), size=[0.004] * 3, group=5)
+        if user:  # the user geometry is centred on its bounding box; move it onto the inner member
+            before = {f.id for f in slider.frames}
+            obj.handle.add_geoms(slider, "user_", friction=friction)
+            for frame in slider.frames:
+                if frame.id not in before:
+                    frame.pos = (np.asarray(frame.pos) + obj.handle_offset).tolist()
+        slider.add_site(name="handle", pos=list(obj.handle_offset), size=[0.004] * 3, group=5)
         spec.add_exclude(bodyname1="mechanism", bodyname2="slider")  # the slider rides in / on its rail
         knuckle = (-cfg.handle_reach, -cfg.handle_lateral)
         pos, quat = scene.palm_down_mount(knuckle, top + obj.top + cfg.palm_clearance)
         attach_hand(spec, "rh/", pos, quat)
-        for pad in PAD_NAMES:  # is there a contact with the slider inside pad i's sensing volume?
+        for pad in PAD_NAMES:  # a contact with the slider (subtree) inside pad i's volume?
             spec.add_sensor(name=f"slider_contact_{pad}", type=mujoco.mjtSensor.mjSENS_CONTACT,
                             objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"rh/robot0:touch_{pad}",
-                            reftype=mujoco.mjtObj.mjOBJ_BODY, refname="slider", intprm=[1, 1, 1])
+                            reftype=mujoco.mjtObj.mjOBJ_XBODY, refname="slider", intprm=[1, 1, 1])
         ref = np.array([0.0, 0.0, top])
         scene.add_camera(spec, "ego", np.array([0.3, -0.25, 0.3]) + ref, np.array([0.0, 0.0, 0.0]) + ref)
         scene.add_camera(spec, "third", np.array([0.35, 0.3, 0.35]) + ref, np.array([0.0, -0.05, 0.05]) + ref)
@@ -440,4 +518,4 @@ def proximity_term(d: np.ndarray, scale: float = 10.0) -> np.ndarray:
     return np.exp(-scale * d)
 
 
-__all__ = ["LeverConfig", "LeverTask", "Mechanism", "mechanisms", "fingertip_distance", "up_term", "proximity_term"]
+__all__ = ["LeverConfig", "LeverTask", "Mechanism", "UserMechanism", "mechanisms", "fingertip_distance", "up_term", "proximity_term"]

@@ -1,0 +1,137 @@
+"""The observation-side feature pipeline of the representation methods.
+
+Frozen encoders (our MAEs, the public vision backbones) run here, batched over envs under
+`torch.inference_mode`, once per frame: the TensorDict handed to rsl_rl then holds their
+features (``vt_feat``, ``vis_feat``, ``tac_feat``) instead of images, so the rollout buffer
+stays small. Trainable encoders live in the policy (`rl/policy.py`).
+
+Weights come only from local files: ``--weights NAME=PATH`` or
+``~/.cache/vtdexmanip/weights/<name>/`` (root overridable with ``VTDEX_WEIGHTS_DIR``). A
+missing file raises an error that says where to put it. ``random_weights=True`` builds the
+architectures untrained, for smoke tests only (the run's config records it).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import torch
+import torch.nn as nn
+from tensordict import TensorDict
+
+from .methods import Method, weights_root
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+MAE_KINDS = {"vt_mae": "vt", "v_mae": "v", "t_mae": "t"}
+MAE_PUBLISHED = ("produce it with `vtdex pretrain --model {kind}` (encoder.pt in the output folder) or use the "
+                 "released VTDexManip encoder (JSON config + .pt)")
+
+
+def uint8_to_normalized(images: torch.Tensor, size: int | None = None, mean=IMAGENET_MEAN, std=IMAGENET_STD):
+    """(N, H, W, 3) uint8 -> (N, 3, S, S) float, ImageNet-normalised; resized only when H != S."""
+    x = images.permute(0, 3, 1, 2).float().div_(255.0)
+    if size is not None and (x.shape[-1] != size or x.shape[-2] != size):
+        x = nn.functional.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+    m = torch.tensor(mean, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+    s = torch.tensor(std, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+    return (x - m) / s
+
+
+def _weight_path(name: str, weights: dict[str, str] | None) -> str | None:
+    if weights and name in weights:
+        return weights[name]
+    folder = os.path.join(weights_root(), name)
+    return folder if os.path.isdir(folder) and os.listdir(folder) else None
+
+
+def weights_status(method: Method) -> str:
+    names = method.weight_names()
+    if not names:
+        return "not needed"
+    present = [n for n in names if _weight_path(n, None)]
+    return "present" if len(present) == len(names) else f"missing: {', '.join(n for n in names if n not in present)}"
+
+
+def load_mae_encoder(name: str, image_size: int, weights: dict[str, str] | None, random_weights: bool):
+    from . import vt_mae
+
+    kind = MAE_KINDS[name]
+    path = _weight_path(name, weights)
+    if path is None:
+        if not random_weights:
+            where = os.path.join(weights_root(), name)
+            raise FileNotFoundError(f"no weights for {name}: put them in {where}/ or pass --weights {name}=PATH; "
+                                    + MAE_PUBLISHED.format(kind=kind))
+        warnings.warn(f"{name}: using RANDOM weights (smoke test only)", RuntimeWarning, stacklevel=2)
+        model = vt_mae.build_mae(kind, img_size=image_size) if kind != "t" else vt_mae.build_mae(kind)
+    else:
+        model = vt_mae.load_mae(path)
+        if kind != "t" and model.config.img_size != image_size:
+            # same weights on another grid: the fixed sin-cos positions are recomputed for it
+            cfg = vt_mae.config_to_dict(model)
+            cfg["img_size"] = image_size
+            small = type(model)(vt_mae.config_from_dict(cfg))
+            small.load_state_dict(model.state_dict(), strict=True)
+            model = small
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model
+
+
+class FeaturePipeline(nn.Module):
+    """Maps the env's TensorDict (proprio, tactile, image, ...) to the policy's groups."""
+
+    def __init__(self, method: Method, image_size: int = 224, weights: dict[str, str] | None = None,
+                 random_weights: bool = False, bf16: bool = False):
+        super().__init__()
+        self.method = method
+        self.image_size = image_size
+        self.bf16 = bf16
+        self.vt = self.v = self.t = self.backbone = None
+        vision = method.vision
+        if vision == "vt_mae":
+            self.vt = load_mae_encoder("vt_mae", image_size, weights, random_weights)
+        elif vision == "v_mae":
+            self.v = load_mae_encoder("v_mae", image_size, weights, random_weights)
+        elif vision not in (None, "resnet18_scratch"):
+            from .vision import build_backbone
+
+            path = _weight_path(vision, weights)
+            if path is None and not random_weights:
+                build_backbone(vision, weights=None, frozen=True, input_size=image_size, require_weights=True)
+            if path is None:
+                warnings.warn(f"{vision}: using RANDOM weights (smoke test only)", RuntimeWarning, stacklevel=2)
+            self.backbone = build_backbone(vision, weights=path, frozen=True, input_size=image_size,
+                                           require_weights=False)
+        if method.tactile == "t_mae":
+            self.t = load_mae_encoder("t_mae", image_size, weights, random_weights)
+
+    @property
+    def active(self) -> bool:
+        return any(m is not None for m in (self.vt, self.v, self.t, self.backbone))
+
+    def _autocast(self):
+        return torch.autocast("cpu" if not torch.cuda.is_available() else "cuda", dtype=torch.bfloat16,
+                              enabled=self.bf16)
+
+    @torch.inference_mode()
+    def forward(self, td: TensorDict) -> TensorDict:
+        if not self.active:
+            return td
+        # masking happens in the env (zero pixels / zero bits, as the benchmark does), not here
+        out = {k: v for k, v in td.items() if k != "image" or self.method.vision == "resnet18_scratch"}
+        with self._autocast():
+            if self.vt is not None:
+                img = uint8_to_normalized(td["image"], self.image_size)
+                out["vt_feat"] = self.vt.representation(img, td["tactile"], mode="cls").float()
+            if self.v is not None:
+                img = uint8_to_normalized(td["image"], self.image_size)
+                out["vis_feat"] = self.v.representation(img, mode="cls").float()
+            if self.backbone is not None:
+                out["vis_feat"] = self.backbone(td["image"]).float()
+            if self.t is not None:
+                out["tac_feat"] = self.t.representation(tactile=td["tactile"], mode="cls").float()
+        return TensorDict(out, batch_size=td.batch_size, device=td.device)

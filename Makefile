@@ -11,7 +11,7 @@ $(BIN)/vtdex: pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	# torch/torchvision first: these versions come from local disk on the project machines
 	$(BIN)/pip install -q "torch==2.14.1" "torchvision==0.29.1"
-	$(BIN)/pip install -q -e ".[test,data]"
+	$(BIN)/pip install -q -e ".[test]"
 	touch $(BIN)/vtdex
 
 install: $(BIN)/vtdex

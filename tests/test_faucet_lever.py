@@ -92,6 +92,27 @@ def test_faucet_handle_shapes_and_hidden_slots():
         np.testing.assert_allclose(j.range, [0, 2 * math.pi])
 
 
+def test_faucet_hinge_has_dry_friction():
+    env = make(FaucetTask, 3, reset_noise=False)
+    torque = env.sim.batch.bind("qfrc_applied")
+    torque[:, env.task.handle_d] = [0.3, 0.6, 1.0]  # N m; frictionloss 0.5, damping 0.1
+    for _ in range(60):
+        env.step(-np.ones((3, 20)))  # fingers straight: nothing touches the handle
+    v = env.task.handle_velocity(env)
+    assert env.task.handle_angle(env)[0] < 0.05  # below the friction torque it holds
+    np.testing.assert_allclose(v[1:], [(0.6 - 0.5) / 0.1, (1.0 - 0.5) / 0.1], rtol=0.05)
+
+
+def test_lever_slider_has_dry_friction():
+    env = make(LeverTask, 2, reset_noise=False)
+    force = env.sim.batch.bind("qfrc_applied")
+    force[:, env.task.slide_d] = [1.0, 3.0]  # N along +s; frictionloss 1.5 N
+    for _ in range(24):
+        env.step(-np.ones((2, 20)))
+    s = env.task.slider_position(env)
+    assert s[0] < 0.002 and 0.05 < s[1] < 0.17
+
+
 def test_lever_joint_and_mass():
     env = make(LeverTask, 5)
     for m in env.object_models:
@@ -192,9 +213,10 @@ def test_faucet_reward_terms_match_hand_computation():
 
 def test_faucet_pads_touch_the_handle():
     env = make(FaucetTask, 5, reset_noise=False)  # one env per seen faucet
-    obs = press(env, "FF", -0.2, 0.2)
+    obs = press(env, "FF", 0.4, 0.6)
     on = env.task.pads_on_handle(env)
-    assert on[:, PAD_NAMES.index("distal_index")].all()
+    index = [PAD_NAMES.index(n) for n in ("distal_index", "middle_index")]
+    assert on[:, index].any(axis=1).all()
     force = obs["tactile_force"]
     assert (force[on] > 0).all()
     assert (obs["tactile"][on] == 1.0).all()

@@ -168,6 +168,8 @@ def test_resume_continues_exactly(run_a, packed, tmp_path):
     assert (mid["trainer"]["step"], mid["trainer"]["epoch"], mid["trainer"]["batch_in_epoch"]) == (stop, 1, 1)
     assert all(int(s["step"]) == stop for s in mid["optimizer_state_dict"]["state"].values())
 
+    with pytest.raises(ValueError, match="already holds a pretraining run"):
+        pretrain("vt", packed, out, **RUN)
     with pytest.raises(ValueError, match="different settings"):
         pretrain("vt", packed, None, 2, batch_size=8, resume_dir=out, log=None)
     second = pretrain(None, None, None, 2, resume_dir=out, log=None)

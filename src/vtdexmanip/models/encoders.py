@@ -46,11 +46,19 @@ def _weight_path(name: str, weights: dict[str, str] | None) -> str | None:
     return folder if os.path.isdir(folder) and os.listdir(folder) else None
 
 
+def _present(name: str) -> bool:
+    if name in MAE_KINDS:
+        return _weight_path(name, None) is not None
+    from .vision import list_backbones
+
+    return any(row["name"] == name and row["present"] for row in list_backbones())
+
+
 def weights_status(method: Method) -> str:
     names = method.weight_names()
     if not names:
         return "not needed"
-    present = [n for n in names if _weight_path(n, None)]
+    present = [n for n in names if _present(n)]
     return "present" if len(present) == len(names) else f"missing: {', '.join(n for n in names if n not in present)}"
 
 
@@ -99,13 +107,12 @@ class FeaturePipeline(nn.Module):
         elif vision not in (None, "resnet18_scratch"):
             from .vision import build_backbone
 
-            path = _weight_path(vision, weights)
-            if path is None and not random_weights:
-                build_backbone(vision, weights=None, frozen=True, input_size=image_size, require_weights=True)
-            if path is None:
+            path = (weights or {}).get(vision)
+            if path is None and random_weights:
                 warnings.warn(f"{vision}: using RANDOM weights (smoke test only)", RuntimeWarning, stacklevel=2)
-            self.backbone = build_backbone(vision, weights=path, frozen=True, input_size=image_size,
-                                           require_weights=False)
+            # weights="default" reads ~/.cache/vtdexmanip/weights/<name>/<file> and says where to put it if missing
+            self.backbone = build_backbone(vision, weights=path if path else (None if random_weights else "default"),
+                                           frozen=True, input_size=image_size)
         if method.tactile == "t_mae":
             self.t = load_mae_encoder("t_mae", image_size, weights, random_weights)
 

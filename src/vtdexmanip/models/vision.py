@@ -468,8 +468,10 @@ def _distilbert_keys(n_layers: int) -> list[str]:
     ]
     for i in range(n_layers):
         p = f"transformer.layer.{i}."
-        for lin in ("attention.q_lin", "attention.k_lin", "attention.v_lin", "attention.out_lin", "ffn.lin1", "ffn.lin2"):
-            keys += [f"{p}{lin}.weight", f"{p}{lin}.bias"]
+        for lin in ("q_lin", "k_lin", "v_lin", "out_lin"):
+            keys += [f"{p}attention.{lin}.weight", f"{p}attention.{lin}.bias"]
+        for lin in ("lin1", "lin2"):
+            keys += [f"{p}ffn.{lin}.weight", f"{p}ffn.{lin}.bias"]
         for ln in ("sa_layer_norm", "output_layer_norm"):
             keys += [f"{p}{ln}.weight", f"{p}{ln}.bias"]
     return keys
@@ -591,7 +593,7 @@ def _extract_state_dict(payload: Any, path: Path) -> dict[str, torch.Tensor]:
 
 
 def _fmt_shape(shape: Sequence[int]) -> str:
-    return "(" + ", ".join(str(int(s)) for s in shape) + ")"
+    return str(tuple(int(s) for s in shape))
 
 
 def _guess_architecture(keys: Sequence[str]) -> str:
@@ -746,7 +748,8 @@ def _map_voltron(state: dict[str, torch.Tensor], path: Path, encoder: nn.Module)
                 mapped["lang_context"] = ctx[None]
                 origin["lang_context"] = "lm.* + lang2encoder + lang_token"
     if problems:
-        raise ValueError(f"Checkpoint {path} does not match backbone 'voltron' (Voltron V-Cond ViT-S):\n  " + "\n  ".join(problems))
+        head = f"Checkpoint {path} does not match backbone 'voltron' (Voltron V-Cond ViT-S):"
+        raise ValueError("\n  ".join([head, *problems]))
     return _Mapped(mapped, origin, unexpected)
 
 

@@ -728,6 +728,7 @@ def _merge_resume(saved: PretrainConfig, given: dict[str, Any]) -> PretrainConfi
 
 def _pretrain(locals_: dict[str, Any], resume_dir, dist: _Dist, device: torch.device, say) -> PretrainResult:
     ckpt = None
+    src_run = None
     if resume_dir is not None:
         ckpt_path = _resolve_resume(resume_dir)
         try:
@@ -736,6 +737,7 @@ def _pretrain(locals_: dict[str, Any], resume_dir, dist: _Dist, device: torch.de
             raise ValueError(f"could not read checkpoint {ckpt_path}: {err}") from err
         if not isinstance(ckpt, dict) or ckpt.get("train_format") != TRAIN_FORMAT:
             raise ValueError(f"{ckpt_path} is not a vtdexmanip pretraining checkpoint (no training state)")
+        src_run = ckpt_path.parent.parent if ckpt_path.parent.name == "checkpoints" else ckpt_path.parent
         cfg = _merge_resume(PretrainConfig.from_dict(ckpt["train_config"]), locals_)
         cfg.out_dir = str(locals_["out_dir"] if locals_["out_dir"] is not None else Path(resume_dir))
     else:
@@ -772,6 +774,9 @@ def _pretrain(locals_: dict[str, Any], resume_dir, dist: _Dist, device: torch.de
             raise ValueError(f"{key} must be >= 1, got {v}")
     out = Path(cfg.out_dir)
     ck_dir = out / "checkpoints"
+    if ckpt is None and (ck_dir / "latest.pt").exists():
+        raise ValueError(f"{out} already holds a pretraining run; continue it with resume_dir={str(out)!r} "
+                         "(vtdex pretrain --resume) or choose another out_dir")
 
     # ---- model, optimiser, data ---------------------------------------------------------------
     if ckpt is not None:
@@ -816,13 +821,14 @@ def _pretrain(locals_: dict[str, Any], resume_dir, dist: _Dist, device: torch.de
     if ckpt is not None:
         tr = ckpt["trainer"]
         step, epoch, batch_in_epoch = int(tr["step"]), int(tr["epoch"]), int(tr["batch_in_epoch"])
-        sums = tr["epoch_sums"].to(torch.float64).clone()
+        # the saved sums are already summed over ranks: rank 0 carries them, the others restart at 0
+        sums = tr["epoch_sums"].to(torch.float64).clone() if dist.main else torch.zeros(4, dtype=torch.float64)
         epoch_time = float(tr.get("epoch_time", 0.0))
         if int(tr["steps_per_epoch"]) != spe:
             raise ValueError(f"the run had {tr['steps_per_epoch']} steps per epoch, the data now gives {spe}; "
                              "resume with the same data and batch size")
         _set_rng_state(ckpt["rng"])
-        metrics = [r for r in _read_metrics(out / "metrics.jsonl") if r["epoch"] <= epoch] if dist.main else []
+        metrics = [r for r in _read_metrics(src_run / "metrics.jsonl") if r["epoch"] <= epoch] if dist.main else []
         say(f"resumed {out} at step {step} (epoch {epoch} done, {batch_in_epoch} batches into the next)")
     else:
         step = epoch = batch_in_epoch = 0
@@ -840,14 +846,15 @@ def _pretrain(locals_: dict[str, Any], resume_dir, dist: _Dist, device: torch.de
     show_set = val_set if len(val_set) else train_set
     show = [show_set[i] for i in np.linspace(0, len(show_set) - 1, n_show).round().astype(int)] if n_show else []
 
-    def trainer_state() -> dict[str, Any]:
+    def trainer_state(global_sums: torch.Tensor | None = None) -> dict[str, Any]:
         return {
             "step": step, "epoch": epoch, "batch_in_epoch": batch_in_epoch, "steps_per_epoch": spe,
-            "total_epochs": cfg.epochs, "epoch_sums": sums.clone(), "epoch_time": epoch_time,
+            "total_epochs": cfg.epochs, "epoch_time": epoch_time,
+            "epoch_sums": (sums if global_sums is None else global_sums).clone().cpu(),
             "world_size": dist.world,
         }
 
-    def extra() -> dict[str, Any]:
+    def extra(global_sums: torch.Tensor | None = None) -> dict[str, Any]:
         e_float = step / spe
         return {
             "train_format": TRAIN_FORMAT,
@@ -856,7 +863,7 @@ def _pretrain(locals_: dict[str, Any], resume_dir, dist: _Dist, device: torch.de
                           "lr": lr_at(e_float, peak_lr, warmup, cfg.epochs, cfg.min_lr),
                           "warmup_epochs": warmup, "total_epochs": cfg.epochs, "min_lr": cfg.min_lr,
                           "steps_per_epoch": spe},
-            "trainer": trainer_state(),
+            "trainer": trainer_state(global_sums),
             "rng": _rng_state(),
             "train_config": cfg.to_dict(),
         }
@@ -939,8 +946,9 @@ def _pretrain(locals_: dict[str, Any], resume_dir, dist: _Dist, device: torch.de
         epoch_time += time.perf_counter() - t_epoch
 
         if batch_in_epoch < spe:  # stopped inside the epoch: checkpoint the position, no validation
+            partial = _all_reduce_sum(sums.clone().to(device if device.type == "cuda" else "cpu"), dist).cpu()
             if dist.main:
-                save_checkpoint(model, ck_dir / "latest.pt", extra())
+                save_checkpoint(model, ck_dir / "latest.pt", extra(partial))
             say(f"stopped at step {step} (max_steps), {batch_in_epoch}/{spe} batches into epoch {epoch + 1}; "
                 f"resume with resume_dir={str(out)!r}")
             break

@@ -90,6 +90,10 @@ class SceneRenderer:
     def __init__(self, model: mujoco.MjModel, width: int, height: int, geomgroups=(0, 1, 2), max_geom: int = 2000):
         from mujoco.rendering.classic import gl_context
 
+        try:  # importing tensordict after an EGL context exists crashes on this stack: import it first
+            import tensordict  # noqa: F401
+        except ImportError:  # pragma: no cover
+            pass
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         self.width, self.height = width, height

@@ -51,6 +51,9 @@ class FaucetConfig:
     handle_damping: float = 0.1
     handle_frictionloss: float = 0.5
     """Dry friction of the hinge (N m); the original's PhysX DOF friction 0.5 taken as MuJoCo frictionloss."""
+    frictionloss_solimp: tuple[float, float, float, float, float] = (0.999, 0.999, 0.001, 0.5, 2.0)
+    """Impedance of the hinge's friction constraint. With MuJoCo's default (0.9) the light handle creeps
+    at about 1.5 rad/s under 60 % of the friction torque; 0.999 makes it hold (creep about 0.03 rad/s)."""
     handle_friction: float = 1.0
     palm_clearance: float = 0.02
     """Palm surface height above the handle's top at the zero pose (m)."""
@@ -222,7 +225,8 @@ class FaucetTask(Task):
         handle = spec.worldbody.add_body(name="handle", pos=[0, 0, z])
         handle.add_joint(name="handle_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1],
                          range=[0, 2 * math.pi], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-                         damping=cfg.handle_damping, frictionloss=cfg.handle_frictionloss)
+                         damping=cfg.handle_damping, frictionloss=cfg.handle_frictionloss,
+                         solimp_friction=list(cfg.frictionloss_solimp))
         return handle
 
     def _add_user_handle(self, spec: mujoco.MjSpec, f: UserFaucet, top: float) -> None:

@@ -411,7 +411,7 @@ class LeverTask(Task):
                             objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"rh/robot0:touch_{pad}",
                             reftype=mujoco.mjtObj.mjOBJ_XBODY, refname="slider", intprm=[1, 1, 1])
         ref = np.array([0.0, 0.0, top])
-        scene.add_camera(spec, "ego", np.array([0.3, -0.25, 0.3]) + ref, np.array([0.0, 0.0, 0.0]) + ref)
+        scene.add_camera(spec, "ego", np.array([0.3, -0.25, 0.3]) + ref, np.array([0.0, 0.0, 0.06]) + ref)
         scene.add_camera(spec, "third", np.array([0.35, 0.3, 0.35]) + ref, np.array([0.0, -0.05, 0.05]) + ref)
         return spec
 

@@ -36,7 +36,7 @@ reuses this family at palm size (`scaled`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import mujoco

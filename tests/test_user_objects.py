@@ -1,0 +1,167 @@
+import struct
+
+import mujoco
+import numpy as np
+import pytest
+
+from vtdexmanip.sim.user_objects import edge_face_counts, load_user_object, mesh_volume, read_obj, read_stl
+
+CORNERS = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
+QUADS = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]  # outward
+
+
+def triangles(quads):
+    return [t for q in quads for t in ([q[0], q[1], q[2]], [q[0], q[2], q[3]])]
+
+
+def write_obj(path, edge=0.05, quads=QUADS, verts=None):
+    verts = CORNERS * edge if verts is None else verts
+    with open(path, "w") as fh:
+        fh.write("# cube\no cube\n")
+        for v in verts:
+            fh.write(f"v {v[0]} {v[1]} {v[2]}\n")
+        fh.write("vn 0 0 1\n")
+        for q in quads:
+            fh.write("f " + " ".join(f"{i + 1}//1" for i in q) + "\n")
+    return str(path)
+
+
+def write_stl_binary(path, edge=0.05):
+    tris = triangles(QUADS)
+    with open(path, "wb") as fh:
+        fh.write(b"solid but actually binary".ljust(80, b" "))
+        fh.write(struct.pack("<I", len(tris)))
+        for t in tris:
+            fh.write(struct.pack("<3f", 0, 0, 0) + struct.pack("<9f", *(CORNERS[t] * edge).ravel()) + b"\0\0")
+    return str(path)
+
+
+def write_stl_ascii(path, edge=0.05):
+    with open(path, "w") as fh:
+        fh.write("solid cube\n")
+        for t in triangles(QUADS):
+            fh.write("  facet normal 0 0 0\n    outer loop\n")
+            for i in t:
+                fh.write("      vertex {} {} {}\n".format(*(CORNERS[i] * edge)))
+            fh.write("    endloop\n  endfacet\n")
+        fh.write("endsolid cube\n")
+    return str(path)
+
+
+def compile_with(obj):
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1, 1, 0.1])
+    body = spec.worldbody.add_body(name="object", pos=[0, 0, 0.2])
+    body.add_freejoint(name="object_joint")
+    names = obj.add_geoms(body, "object_", friction=[0.8, 0.005, 0.0001])
+    model = spec.compile()
+    return model, names
+
+
+@pytest.mark.parametrize("writer,name", [(write_obj, "cube.obj"), (write_stl_binary, "cube.stl"),
+                                         (write_stl_ascii, "cube_ascii.stl")])
+def test_cube_loads_and_compiles(tmp_path, writer, name):
+    path = writer(tmp_path / name)
+    obj = load_user_object(path)
+    assert obj.kind == "mesh" and obj.name == name.rsplit(".", 1)[0]
+    assert len(obj.vertices) == 8 and len(obj.faces) == 12  # welded
+    np.testing.assert_allclose(obj.bounds[1], [0.025] * 3, atol=1e-7)
+    np.testing.assert_allclose(obj.mass, 500.0 * 0.05 ** 3, rtol=1e-5)  # default density
+    model, names = compile_with(obj)
+    assert names == ["object_mesh"] and model.geom("object_mesh").type == mujoco.mjtGeom.mjGEOM_MESH
+    np.testing.assert_allclose(model.body("object").mass, obj.mass, rtol=1e-6)
+    np.testing.assert_allclose(model.geom("object_mesh").friction[0], 0.8)
+    data = mujoco.MjData(model)
+    for _ in range(200):  # it falls onto the plane and rests with its centre 2.5 cm up
+        mujoco.mj_step(model, data)
+    assert abs(data.body("object").xpos[2] - 0.025) < 0.003
+
+
+def test_scale_mass_and_rgba(tmp_path):
+    path = write_obj(tmp_path / "cube.obj", edge=50.0)  # millimetres
+    obj = load_user_object(path, scale=0.001, mass=0.3, rgba=(1, 0, 0, 1))
+    assert obj.extent == pytest.approx(0.05) and obj.mass == 0.3
+    model, _ = compile_with(obj)
+    assert model.body("object").mass == pytest.approx(0.3)
+    assert model.geom("object_mesh").rgba.tolist() == [1, 0, 0, 1]
+
+
+def test_mjcf_fragment(tmp_path):
+    stl = write_stl_binary(tmp_path / "part.stl", edge=0.03)
+    frag = tmp_path / "toy.xml"
+    frag.write_text(f"""<mujoco><asset><mesh name="m" file="{stl.rsplit('/', 1)[1]}"/></asset><worldbody>
+        <geom type="box" size="0.03 0.02 0.01" pos="0.05 0 0.01"/>
+        <geom type="mesh" mesh="m" pos="0 0 0"/>
+        <body pos="0 0.04 0.01"><geom type="sphere" size="0.01"/></body>
+        </worldbody></mujoco>""")
+    obj = load_user_object(str(frag), mass=0.25)
+    assert obj.kind == "mjcf"
+    model, names = compile_with(obj)
+    assert len(names) == 3
+    np.testing.assert_allclose(model.body_subtreemass[model.body("object").id], 0.25, rtol=1e-6)
+    # the bounding box is centred on the body origin
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for g in names:
+        gid = model.geom(g).id
+        rot = data.geom_xmat[gid].reshape(3, 3)
+        c = data.geom_xpos[gid] + rot @ model.geom_aabb[gid, :3]
+        h = np.abs(rot) @ model.geom_aabb[gid, 3:]
+        lo, hi = np.minimum(lo, c - h), np.maximum(hi, c + h)
+    np.testing.assert_allclose(0.5 * (lo + hi), data.body("object").xpos, atol=1e-6)
+    frag.write_text('<mujoco><worldbody><body><joint type="hinge"/><geom size="0.02"/></body></worldbody></mujoco>')
+    with pytest.raises(ValueError, match=r"toy\.xml.*joints"):
+        load_user_object(str(frag))
+
+
+def test_readers_and_mesh_helpers(tmp_path):
+    v, f = read_obj(write_obj(tmp_path / "c.obj"))
+    assert v.shape == (8, 3) and f.shape == (12, 3)
+    np.testing.assert_allclose(mesh_volume(v, f), 0.05 ** 3)
+    assert set(edge_face_counts(f).tolist()) == {2}
+    v2, f2 = read_stl(write_stl_ascii(tmp_path / "c.stl"))
+    assert v2.shape == (36, 3) and f2.shape == (12, 3)
+
+
+@pytest.mark.parametrize("case,pattern", [
+    ("open", r"not closed.*only one face.*repair"),
+    ("nonmanifold", r"more than two faces"),
+    ("empty", r"no faces"),
+    ("huge", r"10 m after scale 1.*scale.*0\.01"),
+    ("tiny", r"1 mm after scale 1.*scale.*100"),
+    ("nan", r"non-finite"),
+])
+def test_bad_meshes_fail_naming_the_file(tmp_path, case, pattern):
+    path = tmp_path / f"bad_{case}.obj"
+    if case == "open":
+        write_obj(path, quads=QUADS[:-1])
+    elif case == "nonmanifold":
+        # a second cube sharing one edge with the first: that edge belongs to four faces
+        verts = np.concatenate([CORNERS, CORNERS + [1, 1, 0]]) * 0.05
+        quads = QUADS + [[i + 8 for i in q] for q in QUADS]
+        write_obj(path, quads=quads, verts=verts)
+    elif case == "empty":
+        path.write_text("")
+    elif case == "huge":
+        write_obj(path, edge=10.0)
+    elif case == "tiny":
+        write_obj(path, edge=0.001)
+    elif case == "nan":
+        verts = CORNERS * 0.05
+        verts[3, 1] = np.nan
+        write_obj(path, verts=verts)
+    with pytest.raises(ValueError, match=pattern) as err:
+        load_user_object(str(path))
+    assert str(path) in str(err.value)
+
+
+def test_missing_file_and_bad_extension(tmp_path):
+    with pytest.raises(ValueError, match=r"nope\.obj: file not found"):
+        load_user_object(str(tmp_path / "nope.obj"))
+    (tmp_path / "cube.ply").write_text("ply")
+    with pytest.raises(ValueError, match=r"cube\.ply: unsupported file type '\.ply'.*\.obj or \.stl"):
+        load_user_object(str(tmp_path / "cube.ply"))
+    (tmp_path / "empty.stl").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"empty\.stl: the mesh has no faces"):
+        load_user_object(str(tmp_path / "empty.stl"))

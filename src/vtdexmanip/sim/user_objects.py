@@ -18,6 +18,11 @@ The mesh readers are small numpy parsers (no extra dependency). Mesh vertices ar
 their bounding-box centre, so the object's body origin is the middle of its bounding box;
 an MJCF fragment is shifted the same way when it is attached. Without an explicit mass, a mesh
 gets the mass of its enclosed volume at `DEFAULT_DENSITY` and a fragment keeps its own masses.
+
+Batching: a user object's model differs in layout from a task's procedural objects and from
+other meshes (MuJoCo's data holds bounding-volume nodes of every mesh, whose number depends on
+the face count), so an env runs one user file, in as many simulations as wanted; mixing it with
+other objects in one env fails in `mujoco.batch.Batch.set_models`.
 """
 
 from __future__ import annotations
@@ -314,8 +319,9 @@ def _fragment_spec(path: str, scale: float) -> tuple[mujoco.MjSpec, list]:
     spec.meshdir = ""
     spec.texturedir = ""
     if spec.joints:
-        raise ValueError(f"user object {path}: the fragment has joints ({', '.join(j.name or '?' for j in spec.joints)}); "
-                         "a user object must be one rigid object: remove the joints (the task adds a free joint)")
+        joints = ", ".join(j.name or "?" for j in spec.joints)
+        raise ValueError(f"user object {path}: the fragment has joints ({joints}); a user object must be one "
+                         "rigid object: remove the joints (the task adds a free joint)")
     geoms = list(spec.geoms)
     if not geoms:
         raise ValueError(f"user object {path}: the fragment has no geoms; put the object's geoms in its <worldbody>")

@@ -30,7 +30,9 @@ on a contype/conaffinity bit (2) that nothing else uses, because MuJoCo's boundi
 counts only collidable geoms; and the mark carries 1 % of the mass off-centre, so that no
 object is a "simple" body with a diagonal mass matrix.) Parts are authored with z measured from the table and
 re-centred so the body origin is the centre of the object's bounding box. The in-hand task
-reuses this family at palm size (`scaled`).
+reuses this family at palm size (`scaled`). A path to an .obj / .stl / .xml file in
+`EnvConfig.objects` makes that file the object instead (`sim/user_objects.py`; its mass comes
+from the loader, the hand height from its bounding box).
 """
 
 from __future__ import annotations

@@ -257,3 +257,27 @@ def test_user_mesh_becomes_the_object(tmp_path, cls):
         obs, *_ = env.step(hold_action(env))
     assert np.isfinite(obs["privileged"]).all() and env.unstable_resets == 0
     assert tilt_cos(env.task.object_quat(env)).min() > 0.7
+
+
+@pytest.mark.parametrize("cls", TASKS)
+def test_task_state_is_saved_with_the_env_state(cls):
+    """Goal (and the in-hand yaw tracker) live in mocap bodies, so get_state / set_state resume exactly."""
+    env = make(cls, 4)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        env.step(rng.uniform(-1, 1, (4, 20)))
+    state = env.get_state()
+    actions = rng.uniform(-1, 1, (40, 4, 20))
+    runs = []
+    for _ in range(2):
+        env.set_state(state)
+        seq = []
+        for a in actions:
+            obs, reward, *_ = env.step(a)
+            seq.append(np.concatenate([obs["privileged"], reward[:, None]], axis=1))
+        runs.append(np.stack(seq))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    # a fresh env (as after a restart) restored from the state sees the same goals and task state
+    fresh = make(cls, 4)
+    fresh.set_state(state)
+    np.testing.assert_allclose(fresh.task.privileged(fresh), state["obs"]["privileged"], atol=1e-6)

@@ -16,6 +16,7 @@ HAND_PALM_SURFACE_Y = -0.0011  # palm collision box face: palm body at y=+0.01, 
 
 def new_scene(timestep: float, iterations: int = 30, ls_iterations: int = 15) -> mujoco.MjSpec:
     spec = mujoco.MjSpec()
+    spec.compiler.degree = False  # MjSpec's default unit is degrees; all our angles are radians
     spec.option.timestep = timestep
     spec.option.iterations = iterations
     spec.option.ls_iterations = ls_iterations

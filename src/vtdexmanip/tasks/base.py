@@ -107,6 +107,20 @@ class Task:
         raise NotImplementedError(f"task {self.name!r} does not accept user objects yet")
 
 
+_LAYOUT_FIELDS = ("nq", "nv", "nu", "nbody", "ngeom", "nsite", "nsensordata", "nmocap", "njnt", "ntendon")
+
+
+def _check_same_layout(models, objects, task_name: str) -> None:
+    """One batch can run different objects only if their models share MjData's layout."""
+    ref = models[0]
+    for m, obj in zip(models[1:], objects[1:]):
+        diff = [f for f in _LAYOUT_FIELDS if getattr(m, f) != getattr(ref, f)]
+        if diff:
+            raise ValueError(f"{task_name}: objects {objects[0].name!r} and {obj.name!r} compile to different model "
+                             f"layouts ({', '.join(f'{f} {getattr(ref, f)} vs {getattr(m, f)}' for f in diff)}); "
+                             "one env can mix only objects of one family: run a user object in an env of its own")
+
+
 def is_user_object_path(name: str) -> bool:
     return name.lower().endswith((".obj", ".stl", ".xml"))
 
@@ -145,6 +159,7 @@ class VTDexEnv(VectorEnv):
         self.objects = objects
         self.object_index = np.arange(self.num_envs) % len(objects)
         self.object_models = [task.build_spec(o, cfg).compile() for o in objects]
+        _check_same_layout(self.object_models, objects, task.name)
         models = [self.object_models[k] for k in self.object_index]
         self.sim = BatchSim(models, nthread=cfg.nthread, outputs=("site_xpos", "xpos", "xquat"))
         self.model = self.object_models[0]
@@ -209,8 +224,12 @@ class VTDexEnv(VectorEnv):
         self.touch_adr = np.array([m.sensor_adr[m.sensor(s).id] for s in names["touch_sensors"]])
         self.tip_site_ids = np.array([m.site(s).id for s in names["tip_sites"]])
         self.mocap_ids = {p: m.body_mocapid[m.body(p + "mount").id] for p in self.task.hand_prefixes}
-        self.mocap_home = {p: (m.body(p + "mount").pos.copy(), m.body(p + "mount").quat.copy())
-                           for p in self.task.hand_prefixes}
+        # each env's hand home pose comes from its own object's model (hand heights differ per object)
+        self.mocap_home = {}
+        for p in self.task.hand_prefixes:
+            body = [om.body(p + "mount") for om in self.object_models]
+            self.mocap_home[p] = (np.stack([b.pos for b in body])[self.object_index],
+                                  np.stack([b.quat for b in body])[self.object_index])
         self.privileged_dim = None  # set after the first privileged() call below
 
     # -- gymnasium API -------------------------------------------------------------------------
@@ -311,8 +330,8 @@ class VTDexEnv(VectorEnv):
         self.sim.reset(ids)
         for prefix, mocap in self.mocap_ids.items():
             pos, quat = self.mocap_home[prefix]
-            self.sim.mocap_pos[ids, mocap] = pos
-            self.sim.mocap_quat[ids, mocap] = quat
+            self.sim.mocap_pos[ids, mocap] = pos[ids]
+            self.sim.mocap_quat[ids, mocap] = quat[ids]
         self.task.reset(self, ids)
         self.sim.forward(ids)
         self._warnings[ids] = self.sim.warning_counts()[ids]

@@ -33,7 +33,8 @@ HIDDEN_GROUP = 3  # not drawn by the renderer's default groups (0, 1, 2)
 HIDDEN_COLLISION_BIT = 1 << 3
 """Collision bit of hidden geom slots. MuJoCo leaves geoms with contype = conaffinity = 0 out of a
 body's bounding-volume tree, which changes the model's layout; a bit no other geom uses keeps them
-in the tree while nothing can collide with them (the only other hidden geoms share their body)."""
+in the tree while nothing can collide with them (hidden geoms share that bit only with each other, and
+those of one object sit in one body or in bodies whose contacts the task excludes)."""
 
 
 @dataclass
@@ -177,7 +178,7 @@ class FaucetTask(Task):
     def build_spec(self, obj: Faucet | UserFaucet, env_config: EnvConfig) -> mujoco.MjSpec:
         cfg = self.config
         spec = scene.new_scene(env_config.timestep)
-        spec.compiler.degree = False  # joint ranges below are in radians (MjSpec's default unit is degrees)
+        spec.compiler.degree = False  # angles in this spec are radians (MjSpec's default unit is degrees)
         scene.add_table(spec)
         top = scene.TABLE_HEIGHT
         if isinstance(obj, UserFaucet):
@@ -349,4 +350,5 @@ def tip_height_term(tip_z: np.ndarray, target_z: np.ndarray) -> np.ndarray:
     return np.exp(-10.0 * np.sum(np.abs(target_z[:, None] - tip_z), axis=1))
 
 
-__all__ = ["FaucetConfig", "FaucetTask", "UserFaucet", "mount_homes", "place_hands", "angle_term", "velocity_term", "tip_height_term"]
+__all__ = ["FaucetConfig", "FaucetTask", "UserFaucet", "mount_homes", "place_hands", "angle_term", "velocity_term",
+           "tip_height_term"]

@@ -214,6 +214,8 @@ class InHandReorientTask(Task):
         spec.stat.center = list(self.palm_point())
         start = self.object_start(obj)
         add_object_body(spec, obj, start, cfg.friction)
+        spec.worldbody.add_body(name="goal", pos=list(start), mocap=True)
+        spec.worldbody.add_body(name="yaw_track", pos=[0.0, 0.0, 0.0], mocap=True)
         pos, quat = self.mount_pose()
         attach_hand(spec, "rh/", pos, quat)
         ref = self.palm_point() + [0.0, 0.0, 0.03]
@@ -226,13 +228,31 @@ class InHandReorientTask(Task):
         joint = m.joint("object_joint")
         self.obj_q = int(m.jnt_qposadr[joint.id])
         self.obj_d = int(m.jnt_dofadr[joint.id])
-        n = env.num_envs
+        self.goal_mocap = int(m.body_mocapid[m.body("goal").id])
+        self.track_mocap = int(m.body_mocapid[m.body("yaw_track").id])
+        self._sim = env.sim
         self.start_pos = np.array([self.object_start(env.objects[k]) for k in env.object_index])
-        self.goal_pos = self.start_pos.copy()
-        self.init_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-        self.psi = np.zeros(n)
-        self._twist = np.zeros(n)
         self.drop_z = self.palm_point()[2] - self.config.drop_margin
+
+    # Per-env task state is kept in two geom-less mocap bodies so that it is part of the saved
+    # simulation state (exact resume): "goal" holds the reset position and orientation (the
+    # reference of psi), "yaw_track" holds psi and the last twist angle in its x and y.
+    @property
+    def goal_pos(self) -> np.ndarray:
+        return self._sim.mocap_pos[:, self.goal_mocap]
+
+    @property
+    def init_quat(self) -> np.ndarray:
+        return self._sim.mocap_quat[:, self.goal_mocap]
+
+    @property
+    def psi(self) -> np.ndarray:
+        """(N,) view of the accumulated yaw; read `yaw(env)` for the value of the current state."""
+        return self._sim.mocap_pos[:, self.track_mocap, 0]
+
+    @property
+    def _twist(self) -> np.ndarray:
+        return self._sim.mocap_pos[:, self.track_mocap, 1]
 
     # -- state access -------------------------------------------------------------------------------
     def object_pos(self, env: VTDexEnv) -> np.ndarray:
@@ -257,9 +277,10 @@ class InHandReorientTask(Task):
         reading it several times per step is harmless; between two calls the object must turn by
         less than pi (at 60 Hz that is 188 rad/s)."""
         twist = twist_angle(quat_mul(self.object_quat(env), quat_conj(self.init_quat)))
-        self.psi += wrap_angle(twist - self._twist)
-        self._twist = twist
-        return self.psi.copy()
+        psi, last = self.psi, self._twist
+        psi += wrap_angle(twist - last)
+        last[:] = twist
+        return psi.copy()
 
     # -- reset --------------------------------------------------------------------------------------
     def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:

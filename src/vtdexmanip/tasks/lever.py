@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -86,8 +86,10 @@ class Mechanism:
     def validate(self) -> "Mechanism":
         if self.kind not in KINDS:
             raise ValueError(f"mechanism {self.name!r}: kind {self.kind!r} is not one of {KINDS}")
-        for key, value in asdict(self).items():
-            if key in _LENGTHS and not (0 <= value < 0.5) or key in _LENGTHS[:3] and value <= 0:
+        for key in _LENGTHS:
+            value = getattr(self, key)
+            low_ok = value > 0 if key in ("axis_height", "length", "width") else value >= 0
+            if not (low_ok and value < 0.5):
                 raise ValueError(f"mechanism {self.name!r}: {key}={value} m is outside its range")
         for slot, item in self.layout().items():
             if item is None:
@@ -145,7 +147,8 @@ class UserMechanism:
 
     @property
     def top(self) -> float:
-        return max(_layout_top(self.layout(), self.axis_height), self.handle_height + float(self.handle.half_extents[2]))
+        user_top = self.handle_height + float(self.handle.half_extents[2])
+        return max(_layout_top(self.layout(), self.axis_height), user_top)
 
 
 def _layout_top(layout: dict, axis_height: float) -> float:
@@ -352,19 +355,21 @@ class LeverTask(Task):
     def objects(self, split: str) -> tuple[Mechanism, ...]:
         return mechanisms(split)
 
-    # -- scene ------------------------------------------------------------------------------------
     def user_object(self, path: str) -> UserMechanism:
-        """A telescoping slide with the user's mesh / MJCF object as its pull handle (USER_HANDLE_SHARE of the slider's mass)."""
+        """A telescoping slide with the user's mesh / MJCF object as its pull handle.
+
+        The handle carries USER_HANDLE_SHARE of the slider's mass; the rest is in the slide's members."""
         from ..sim.user_objects import load_user_object
 
         rail = SEEN_MECHANISMS[KINDS.index("telescoping_slide")]
         handle = load_user_object(path, mass=USER_HANDLE_SHARE * self.config.slider_mass)
         return UserMechanism(name=os.path.basename(path), rail=rail, handle=handle)
 
+    # -- scene ------------------------------------------------------------------------------------
     def build_spec(self, obj: Mechanism | UserMechanism, env_config: EnvConfig) -> mujoco.MjSpec:
         cfg = self.config
         spec = scene.new_scene(env_config.timestep)
-        spec.compiler.degree = False  # joint ranges below are in radians (MjSpec's default unit is degrees)
+        spec.compiler.degree = False  # angles in this spec are radians (MjSpec's default unit is degrees)
         scene.add_table(spec)
         top = scene.TABLE_HEIGHT
         layout = obj.layout()
@@ -509,7 +514,8 @@ def fingertip_distance(tips: np.ndarray, h: np.ndarray) -> np.ndarray:
     return np.linalg.norm(h[:, None, :] - tips, axis=2).sum(axis=1)
 
 
-def up_term(s: np.ndarray, ds: np.ndarray, d_f: np.ndarray, far: float = 1.5, velocity_weight: float = 2.0) -> np.ndarray:
+def up_term(s: np.ndarray, ds: np.ndarray, d_f: np.ndarray, far: float = 1.5,
+            velocity_weight: float = 2.0) -> np.ndarray:
     """s + 2 ds/dt while the fingers are near (d_f < far), else 0."""
     return np.where(d_f < far, s + velocity_weight * ds, 0.0)
 
@@ -518,4 +524,5 @@ def proximity_term(d: np.ndarray, scale: float = 10.0) -> np.ndarray:
     return np.exp(-scale * d)
 
 
-__all__ = ["LeverConfig", "LeverTask", "Mechanism", "UserMechanism", "mechanisms", "fingertip_distance", "up_term", "proximity_term"]
+__all__ = ["LeverConfig", "LeverTask", "Mechanism", "UserMechanism", "mechanisms", "fingertip_distance", "up_term",
+           "proximity_term"]

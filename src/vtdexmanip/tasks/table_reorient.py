@@ -446,6 +446,8 @@ class TableReorientTask(Task):
         spec = scene.new_scene(env_config.timestep)
         scene.add_table(spec, friction=cfg.friction)
         add_object_body(spec, obj, self.object_start(obj), cfg.friction)
+        # the goal pose lives in a geom-less mocap body: part of the simulation state (saved, restored)
+        spec.worldbody.add_body(name="goal", pos=list(self.object_start(obj)), mocap=True)
         pos, quat = self.mount_pose(obj)
         attach_hand(spec, "rh/", pos, quat)
         top = scene.TABLE_HEIGHT
@@ -461,12 +463,22 @@ class TableReorientTask(Task):
         joint = m.joint("object_joint")
         self.obj_q = int(m.jnt_qposadr[joint.id])
         self.obj_d = int(m.jnt_dofadr[joint.id])
+        self.goal_mocap = int(m.body_mocapid[m.body("goal").id])
+        self._sim = env.sim
         n = env.num_envs
         self.start_pos = np.array([self.object_start(env.objects[k]) for k in env.object_index])
         self.mount_pos = np.array([self.mount_pose(env.objects[k])[0] for k in env.object_index])
-        self.goal_pos = self.start_pos.copy()
-        self.goal_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-        self.start_quat = self.goal_quat.copy()
+        self.start_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+
+    @property
+    def goal_pos(self) -> np.ndarray:
+        """(N, 3) goal position: a view of the "goal" mocap body, so it is saved with the simulation state."""
+        return self._sim.mocap_pos[:, self.goal_mocap]
+
+    @property
+    def goal_quat(self) -> np.ndarray:
+        """(N, 4) goal orientation (w, x, y, z): a view of the "goal" mocap body's quaternion."""
+        return self._sim.mocap_quat[:, self.goal_mocap]
 
     # -- state access -------------------------------------------------------------------------------
     def object_pos(self, env: VTDexEnv) -> np.ndarray:

@@ -95,19 +95,7 @@ def scripted_actions(
     return np.clip(a, -1.0, 1.0).astype(np.float64)
 
 
-def _preload_triton() -> None:
-    """Load Triton (if installed) before the first offscreen render.
-
-    Mesa's software EGL driver (llvmpipe) and Triton each bring an LLVM; when Triton is loaded
-    *after* Mesa -- which ``torch.optim`` does on its first optimiser, through ``torch._dynamo`` --
-    the process segfaults. In the other order both coexist."""
-    import importlib.util
-
-    try:
-        if importlib.util.find_spec("triton") is not None:
-            import triton  # noqa: F401
-    except Exception:  # noqa: BLE001 -- best effort: a broken Triton only matters to torch.compile
-        pass
+from ..sim.render import preload_before_gl as _preload_triton  # noqa: E402
 
 
 class _FrameGrabber:

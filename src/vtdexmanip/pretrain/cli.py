@@ -1,11 +1,10 @@
 """``vtdex pretrain``: train a VT / V / T masked autoencoder on a prepared (packed) folder.
 
-Only argparse is imported at module level (torch is imported when the command runs).
+Nothing heavy is imported at module level (torch is imported when the command runs).
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 

@@ -12,6 +12,7 @@ import mujoco  # noqa: E402
 
 
 def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    preload_before_gl()
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)
     renderer = mujoco.Renderer(model, height, width)
@@ -64,6 +65,23 @@ def render_task_image(task_name: str, out: str, camera: str = "ego", obj: str | 
 
 # -- batched rendering -------------------------------------------------------------------------------
 
+def preload_before_gl() -> None:
+    """Load the libraries that crash when loaded after Mesa's software EGL driver.
+
+    Mesa's llvmpipe and Triton each bring their own LLVM: loading Triton (which `torch.optim`
+    does lazily through torch._dynamo, and tensordict too) after the first EGL context
+    segfaults the process; in the other order both coexist.
+    """
+    import importlib.util
+
+    for name in ("triton", "tensordict"):
+        try:
+            if importlib.util.find_spec(name) is not None:
+                importlib.import_module(name)
+        except Exception:  # noqa: BLE001 - best effort; a broken Triton only matters to torch.compile
+            pass
+
+
 BACKGROUND, HAND, OBJECT = 0, 1, 2
 SEGMENT_LABELS = {"background": BACKGROUND, "hand": HAND, "object": OBJECT}
 
@@ -90,10 +108,7 @@ class SceneRenderer:
     def __init__(self, model: mujoco.MjModel, width: int, height: int, geomgroups=(0, 1, 2), max_geom: int = 2000):
         from mujoco.rendering.classic import gl_context
 
-        try:  # importing tensordict after an EGL context exists crashes on this stack: import it first
-            import tensordict  # noqa: F401
-        except ImportError:  # pragma: no cover
-            pass
+        preload_before_gl()
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         self.width, self.height = width, height

@@ -58,11 +58,45 @@ def tactile_layout(out: str, size: int = 720) -> None:
     plt.close(fig)
 
 
+def camera_grid(out: str, size: int = 224) -> None:
+    """The three viewpoints (ego, arm, third) of every task, one row per task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
+    from vtdexmanip.tasks.registry import available_tasks, make_task
+
+    tasks = list(available_tasks())
+    cams = ("ego", "arm", "third")
+    fig, axes = plt.subplots(len(tasks), 3, figsize=(7.5, 2.5 * len(tasks)), dpi=110, squeeze=False)
+    for r, name in enumerate(tasks):
+        for c, cam in enumerate(cams):
+            env = VTDexEnv(make_task(name), EnvConfig(num_envs=1, nthread=1, camera=cam, image_size=size))
+            env.reset(seed=0)
+            axes[r, c].imshow(env.images()[0])
+            axes[r, c].set_xticks([])
+            axes[r, c].set_yticks([])
+            if r == 0:
+                axes[r, c].set_title(cam)
+            if c == 0:
+                axes[r, c].set_ylabel(name)
+            env.close()
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
 def main() -> None:
+    from vtdexmanip.tasks.registry import available_tasks
+
     os.makedirs(os.path.join(DOCS, "tasks"), exist_ok=True)
     tactile_layout(os.path.join(DOCS, "tactile_layout.png"))
-    render_task_image("bottle_cap", os.path.join(DOCS, "tasks", "bottle_cap.png"), camera="ego", size=480)
-    print("written docs/tactile_layout.png, docs/tasks/bottle_cap.png")
+    for name in available_tasks():
+        render_task_image(name, os.path.join(DOCS, "tasks", f"{name}.png"), camera="ego", size=480)
+    camera_grid(os.path.join(DOCS, "cameras.png"))
+    print("written docs/tactile_layout.png, docs/tasks/<task>.png, docs/cameras.png")
 
 
 if __name__ == "__main__":

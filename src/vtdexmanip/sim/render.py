@@ -128,8 +128,12 @@ class SceneRenderer:
         self.rect = mujoco.MjrRect(0, 0, width, height)
         self._rgb = np.empty((height, width, 3), dtype=np.uint8)
 
-    def render(self, model, data, camera_id: int, out: np.ndarray | None = None, segmentation: np.ndarray | None = None):
-        """Draw `data` (kinematics current) into `out` (H, W, 3) uint8; optionally the class map (H, W)."""
+    def render(self, model, data, camera_id: int, out: np.ndarray | None = None, segmentation: np.ndarray | None = None,
+               classes: np.ndarray | None = None):
+        """Draw `data` (kinematics current) into `out` (H, W, 3) uint8; optionally the class map (H, W).
+
+        `classes` is `geom_classes(model)` (computed by the caller once per model).
+        """
         self.gl.make_current()
         self.cam.fixedcamid = camera_id
         mujoco.mjv_updateScene(model, data, self.opt, None, self.cam, mujoco.mjtCatBit.mjCAT_ALL, self.scene)
@@ -151,7 +155,7 @@ class SceneRenderer:
             ngeom = self.scene.ngeom
             objtype = np.array([self.scene.geoms[i].objtype for i in range(ngeom)], dtype=np.int64)
             objid = np.array([self.scene.geoms[i].objid for i in range(ngeom)], dtype=np.int64)
-            classes = geom_classes_cached(model)
+            classes = geom_classes(model) if classes is None else classes
             per_scene = np.where(objtype == int(mujoco.mjtObj.mjOBJ_GEOM), classes[np.clip(objid, 0, None)],
                                  BACKGROUND).astype(np.uint8)
             valid = (ids >= 0) & (ids < ngeom)
@@ -164,16 +168,6 @@ class SceneRenderer:
             self.con.free()
             self.con = None
             self.gl.free()
-
-
-_CLASS_CACHE: dict[int, np.ndarray] = {}
-
-
-def geom_classes_cached(model) -> np.ndarray:
-    key = id(model)
-    if key not in _CLASS_CACHE:
-        _CLASS_CACHE[key] = geom_classes(model)
-    return _CLASS_CACHE[key]
 
 
 def _prepare_kinematics(model, data) -> None:
@@ -235,6 +229,7 @@ class BatchRenderer:
             self._seg_renderer = self._renderer if self.workers <= 0 else SceneRenderer(self.models[0], self.size,
                                                                                       self.size)
             self._seg_datas = [mujoco.MjData(m) for m in self.models]
+            self._seg_classes = [geom_classes(m) for m in self.models]
         k = self.model_index[i]
         m, d = self.models[k], self._seg_datas[k]
         d.qpos[:] = qpos[i]
@@ -243,7 +238,7 @@ class BatchRenderer:
             d.mocap_quat[:] = mocap_quat[i]
         _prepare_kinematics(m, d)
         seg = np.zeros((self.size, self.size), np.uint8)
-        self._seg_renderer.render(m, d, self.camera_id, segmentation=seg)
+        self._seg_renderer.render(m, d, self.camera_id, segmentation=seg, classes=self._seg_classes[k])
         return seg
 
     # worker-process path: state in and images out through shared memory

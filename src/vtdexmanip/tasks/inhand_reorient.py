@@ -73,6 +73,7 @@ from ..sim.hand import attach_hand
 from ..sim.user_objects import UserObject, load_user_object
 from .base import EnvConfig, Task, VTDexEnv
 from .table_reorient import (
+    FreeObjectState,
     OBJECT_FRICTION,
     PALM_CENTER,
     ShapeObject,
@@ -173,7 +174,7 @@ class InHandReorientConfig:
     more of a 224 px image."""
 
 
-class InHandReorientTask(Task):
+class InHandReorientTask(FreeObjectState, Task):
     name = "inhand_reorient"
     gym_id = "VTDex-InHandReorient-v0"
     title = "In-hand Reorientation"
@@ -255,21 +256,6 @@ class InHandReorientTask(Task):
         return self._sim.mocap_pos[:, self.track_mocap, 1]
 
     # -- state access -------------------------------------------------------------------------------
-    def object_pos(self, env: VTDexEnv) -> np.ndarray:
-        return env.sim.qpos[:, self.obj_q:self.obj_q + 3]
-
-    def object_quat(self, env: VTDexEnv) -> np.ndarray:
-        return env.sim.qpos[:, self.obj_q + 3:self.obj_q + 7]
-
-    def object_linvel(self, env: VTDexEnv) -> np.ndarray:
-        return env.sim.qvel[:, self.obj_d:self.obj_d + 3]
-
-    def object_angvel(self, env: VTDexEnv) -> np.ndarray:
-        return world_angular_velocity(self.object_quat(env), env.sim.qvel[:, self.obj_d + 3:self.obj_d + 6])
-
-    def xy_distance(self, env: VTDexEnv) -> np.ndarray:
-        return np.linalg.norm(self.object_pos(env)[:, :2] - self.goal_pos[:, :2], axis=1)
-
     def yaw(self, env: VTDexEnv) -> np.ndarray:
         """psi: accumulated twist about world z since the reset (see the module docstring).
 

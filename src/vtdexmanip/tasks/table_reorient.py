@@ -411,7 +411,27 @@ def _mount(rot: np.ndarray, local_point: np.ndarray, world_point) -> tuple[np.nd
     return pos, quat
 
 
-class TableReorientTask(Task):
+class FreeObjectState:
+    """State accessors of a task whose object sits on a free joint (``obj_q`` / ``obj_d`` addresses, ``goal_pos``)."""
+
+    def object_pos(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qpos[:, self.obj_q:self.obj_q + 3]
+
+    def object_quat(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qpos[:, self.obj_q + 3:self.obj_q + 7]
+
+    def object_linvel(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qvel[:, self.obj_d:self.obj_d + 3]
+
+    def object_angvel(self, env: VTDexEnv) -> np.ndarray:
+        """World-frame angular velocity (N, 3)."""
+        return world_angular_velocity(self.object_quat(env), env.sim.qvel[:, self.obj_d + 3:self.obj_d + 6])
+
+    def xy_distance(self, env: VTDexEnv) -> np.ndarray:
+        return np.linalg.norm(self.object_pos(env)[:, :2] - self.goal_pos[:, :2], axis=1)
+
+
+class TableReorientTask(FreeObjectState, Task):
     name = "table_reorient"
     gym_id = "VTDex-TableReorient-v0"
     title = "Table Reorientation"
@@ -481,22 +501,6 @@ class TableReorientTask(Task):
         return self._sim.mocap_quat[:, self.goal_mocap]
 
     # -- state access -------------------------------------------------------------------------------
-    def object_pos(self, env: VTDexEnv) -> np.ndarray:
-        return env.sim.qpos[:, self.obj_q:self.obj_q + 3]
-
-    def object_quat(self, env: VTDexEnv) -> np.ndarray:
-        return env.sim.qpos[:, self.obj_q + 3:self.obj_q + 7]
-
-    def object_linvel(self, env: VTDexEnv) -> np.ndarray:
-        return env.sim.qvel[:, self.obj_d:self.obj_d + 3]
-
-    def object_angvel(self, env: VTDexEnv) -> np.ndarray:
-        """World-frame angular velocity (N, 3)."""
-        return world_angular_velocity(self.object_quat(env), env.sim.qvel[:, self.obj_d + 3:self.obj_d + 6])
-
-    def xy_distance(self, env: VTDexEnv) -> np.ndarray:
-        return np.linalg.norm(self.object_pos(env)[:, :2] - self.goal_pos[:, :2], axis=1)
-
     def rotation_error(self, env: VTDexEnv) -> np.ndarray:
         return rotation_distance(self.object_quat(env), self.goal_quat)
 

@@ -58,3 +58,21 @@ def test_masking_vision_gives_zeros_without_rendering():
 def test_unknown_camera_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown camera 'ceiling'"):
         make(camera="ceiling")
+
+
+def test_view_writes_png_and_rollout_video(tmp_path):
+    import imageio.v2 as imageio
+
+    from vtdexmanip.cli import main
+
+    assert main(["view", "--task", "bottle_cap", "--camera", "third", "--size", "64", "--out",
+                 str(tmp_path / "a.png")]) == 0
+    assert (tmp_path / "a.png").stat().st_size > 1000
+    assert main(["view", "--task", "bottle_cap", "--steps", "6", "--size", "64", "--out",
+                 str(tmp_path / "a.gif")]) == 0
+    frames = imageio.mimread(tmp_path / "a.gif")
+    assert len(frames) == 3 and frames[0].shape[:2] == (64, 64)
+    assert main(["view", "--task", "bottle_cap", "--steps", "4", "--size", "64", "--out",
+                 str(tmp_path / "a.mp4")]) == 0
+    assert (tmp_path / "a.mp4").stat().st_size > 500
+    assert main(["view", "--task", "bottle_cap", "--steps", "4", "--out", str(tmp_path / "a.avi")]) == 2

@@ -143,9 +143,13 @@ def cmd_eval(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from .sim.render import render_task_image
+    from .sim.render import render_rollout, render_task_image
 
-    path = render_task_image(args.task, args.out, camera=args.camera, obj=args.object, size=args.size)
+    if args.steps:
+        path = render_rollout(args.task, args.out, args.steps, camera=args.camera, obj=args.object,
+                              size=args.size, run_dir=args.run)
+    else:
+        path = render_task_image(args.task, args.out, camera=args.camera, obj=args.object, size=args.size)
     print(f"written: {path}")
     return 0
 
@@ -205,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--object", default=None)
     p.add_argument("--camera", default="ego")
     p.add_argument("--size", type=int, default=480)
+    p.add_argument("--steps", type=int, default=0, help="record a rollout of K policy steps (.mp4 or .gif)")
+    p.add_argument("--run", default=None, metavar="RUN_DIR", help="roll out this run's policy (default: random)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_view)
     from .data.cli import register as _reg_data; _reg_data(sub)  # noqa: E702

@@ -88,6 +88,8 @@ class RunConfig:
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
         p = dataclasses.replace(PRESETS[self.preset])
+        if self.preset == "quick" and get_method(self.method).needs_images:
+            p.num_envs = 8  # vision on a CPU: a frozen ViT-S sees ~60 images/s at 112x112
         if self.num_envs is not None:
             p.num_envs = self.num_envs
         if self.iterations is not None:

@@ -346,3 +346,52 @@ def _render_worker(pipe, models, model_index, camera_id, size, shm_spec) -> None
     renderer.close()
     for s in shms.values():
         s.close()
+
+
+def render_rollout(task_name: str, out: str, steps: int, camera: str = "ego", obj: str | None = None,
+                   size: int = 320, run_dir: str | None = None, seed: int = 0, fps: int = 30) -> str:
+    """A short rollout as a video (.mp4 through imageio-ffmpeg, or .gif): random actions, or the mean
+    action of a trained run's policy when `run_dir` is given. Frames are drawn every other policy step."""
+    import imageio.v2 as imageio
+    import torch
+
+    from ..tasks.base import EnvConfig, VTDexEnv
+    from ..tasks.registry import make_task
+
+    if steps < 1:
+        raise ValueError("--steps must be >= 1")
+    if not out.lower().endswith((".mp4", ".gif")):
+        raise ValueError(f"video output must end in .mp4 or .gif, got {out!r}")
+    rng = np.random.default_rng(seed)
+    policy = vec = None
+    if run_dir is not None:
+        from ..rl.train import Trainer, load_checkpoint, run_config_from_dir
+
+        cfg = run_config_from_dir(run_dir)
+        if cfg.task != task_name:
+            raise ValueError(f"run {run_dir} was trained on {cfg.task!r}, not {task_name!r}")
+        cfg.num_envs = 1
+        trainer = Trainer(cfg, quiet=True)
+        trainer.alg.load(load_checkpoint(run_dir)["alg"], None, strict=True)
+        policy, vec, env = trainer.alg.get_policy(), trainer.vec, trainer.env
+    else:
+        env = VTDexEnv(make_task(task_name), EnvConfig(num_envs=1, objects=(obj,) if obj else None, nthread=1,
+                                                        seed=seed))
+        env.reset(seed=seed)
+    renderer = BatchRenderer(env.object_models, env.object_index, camera, size)
+    frames = []
+    obs = vec.get_observations() if vec is not None else None
+    for t in range(steps):
+        if policy is not None:
+            with torch.inference_mode():
+                obs, *_ = vec.step(policy(obs))
+        else:
+            env.step(rng.normal(0.0, 0.5, size=(1, env.num_actions)).clip(-1, 1))
+        if t % 2 == 0:
+            frames.append(renderer.render(env.sim.qpos, env.sim.mocap_pos, env.sim.mocap_quat)[0].copy())
+    renderer.close()
+    if out.lower().endswith(".mp4"):
+        imageio.mimwrite(out, frames, fps=fps, macro_block_size=16)
+    else:
+        imageio.mimwrite(out, frames, duration=1.0 / fps)
+    return out

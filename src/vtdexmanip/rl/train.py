@@ -219,7 +219,11 @@ class Trainer:
         from rsl_rl.algorithms import PPO
 
         self.train_cfg = rsl_train_cfg(self.preset, config.method, self.groups)
-        self.alg = PPO.construct_algorithm(self.vec.get_observations(), self.vec, self.train_cfg, "cpu")
+        import contextlib
+        import io
+
+        with contextlib.redirect_stdout(io.StringIO()):  # rsl_rl prints the models; keep stdout for results
+            self.alg = PPO.construct_algorithm(self.vec.get_observations(), self.vec, self.train_cfg, "cpu")
         self.iteration = 0
         self.quiet = quiet
         self.history_path = os.path.join(self.run_dir, "history.jsonl")

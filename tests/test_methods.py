@@ -108,3 +108,11 @@ def test_every_method_builds_and_runs_a_forward_pass():
         with torch.inference_mode():
             out = model(td)
         assert out.shape == (2, 20) and torch.isfinite(out).all(), name
+
+
+def test_latent_sizes_follow_the_benchmark():
+    # facts section 4: 256 for one-encoder models, 384 for V+T-style models
+    assert get_method("vt_joint_pretrain").feature_dim == 256
+    assert get_method("v_pretrain_t_pretrain").feature_dim == 384
+    assert get_method("v_clip").feature_dim == 256 and get_method("vt_clip").feature_dim == 384
+    assert get_method("v_t").feature_dim == 384 and get_method("t").feature_dim == 256

@@ -70,8 +70,8 @@ class Method:
 
     @property
     def feature_dim(self) -> int:
-        """Size of the concatenated latent fed to the actor/critic MLP (128 per modality)."""
-        return 128 * len(self.modalities) if self.name != "base" else 0
+        """Size of the latent fed to the actor/critic MLP: 128 per encoder branch (the joint VT model is one)."""
+        return 128 * len(self.obs_groups) if self.name != "base" else 0
 
     def weight_names(self) -> list[str]:
         names = []

@@ -60,6 +60,8 @@ class Task:
     hand_prefixes: ClassVar[tuple[str, ...]] = ("rh/",)
     tactile_hand: ClassVar[str] = "rh/"
     progress_label: ClassVar[str] = "progress"
+    sim_outputs: ClassVar[tuple[str, ...]] = ("site_xpos",)
+    """MjData output fields the task reads through env.sim[...] (each is copied after every step)."""
     actor_privileged: ClassVar[bool] = False
     """True where the original benchmark fed privileged state to the actor (hand-over); runs may turn it off."""
 
@@ -161,7 +163,7 @@ class VTDexEnv(VectorEnv):
         self.object_models = [task.build_spec(o, cfg).compile() for o in objects]
         _check_same_layout(self.object_models, objects, task.name)
         models = [self.object_models[k] for k in self.object_index]
-        self.sim = BatchSim(models, nthread=cfg.nthread, outputs=("site_xpos", "xpos", "xquat"))
+        self.sim = BatchSim(models, nthread=cfg.nthread, outputs=tuple(task.sim_outputs))
         self.model = self.object_models[0]
 
         self._resolve_hand()
@@ -310,8 +312,12 @@ class VTDexEnv(VectorEnv):
 
     def _unstable(self) -> np.ndarray:
         qpos, qvel = self.sim.qpos, self.sim.qvel
-        bad = ~np.isfinite(qpos).all(axis=1) | ~np.isfinite(qvel).all(axis=1) | (np.abs(qvel) > MAX_QVEL).any(axis=1)
         counts = self.sim.warning_counts()
+        peak = np.abs(qvel).max() if qvel.size else 0.0
+        if (peak <= MAX_QVEL and np.isfinite(qpos.sum()) and not (counts > self._warnings).any()
+                and not self.sim.failed.any()):
+            return np.zeros(self.num_envs, dtype=bool)  # the common case, without per-env reductions
+        bad = ~np.isfinite(qpos).all(axis=1) | ~np.isfinite(qvel).all(axis=1) | (np.abs(qvel) > MAX_QVEL).any(axis=1)
         bad |= (counts > self._warnings) | self.sim.failed
         self._warnings = counts.astype(float)
         if bad.any():

@@ -154,6 +154,7 @@ def place_hands(env: VTDexEnv, ids: np.ndarray, homes: dict[str, tuple[np.ndarra
 
 
 class FaucetTask(Task):
+    sim_outputs = ("site_xpos", "xpos", "xquat")
     name = "faucet"
     gym_id = "VTDex-Faucet-v0"
     title = "Faucet Screwing"

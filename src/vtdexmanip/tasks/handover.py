@@ -430,6 +430,7 @@ class HandoverConfig:
 
 
 class HandoverTask(Task):
+    sim_outputs = ("site_xpos", "xpos", "xquat")
     name = "handover"
     gym_id = "VTDex-Handover-v0"
     title = "Bimanual Hand-over"

@@ -342,6 +342,7 @@ class LeverConfig:
 
 
 class LeverTask(Task):
+    sim_outputs = ("site_xpos", "xpos", "xquat")
     name = "lever"
     gym_id = "VTDex-Lever-v0"
     title = "Lever Sliding"

@@ -50,7 +50,7 @@ PRESETS: dict[str, PPOPreset] = {
     "paper": PPOPreset(num_envs=200, num_steps_per_env=32, iterations=2500, hidden_dims=(1024, 1024, 512),
                        num_learning_epochs=10, num_mini_batches=4, save_interval=200),
     # a CPU demo that learns visibly within minutes on 2 cores
-    "quick": PPOPreset(num_envs=64, num_steps_per_env=32, iterations=150, hidden_dims=(256, 256, 128),
+    "quick": PPOPreset(num_envs=64, num_steps_per_env=32, iterations=300, hidden_dims=(256, 256, 128),
                        num_learning_epochs=5, num_mini_batches=4, save_interval=50),
 }
 

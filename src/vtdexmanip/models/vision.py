@@ -92,6 +92,8 @@ torchvision file has none).
 
 from __future__ import annotations
 
+from ..atomic import atomic_torch_save
+
 import math
 import os
 import re
@@ -1073,12 +1075,5 @@ def save_backbone_weights(backbone: VisionBackbone, path: str | os.PathLike) -> 
         "name": backbone.name,
         "state_dict": {k: v.detach().cpu() for k, v in backbone.encoder.state_dict().items()},
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    atomic_torch_save(payload, path)
     return path

@@ -44,6 +44,8 @@ strict: any missing / unexpected key or wrong shape raises ``ValueError`` naming
 
 from __future__ import annotations
 
+from ..atomic import atomic_torch_save
+
 import json
 import math
 import os
@@ -1016,14 +1018,7 @@ def save_checkpoint(model: _MAEBase, path: str | os.PathLike, extra: Mapping[str
         if key in payload:
             raise ValueError(f"extra key {key!r} is reserved by the checkpoint format")
         payload[key] = value
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    atomic_torch_save(payload, path)
     return path
 
 

@@ -39,6 +39,8 @@ losses are per-sample: for ``"sum"`` models they are divided by the micro-batch 
 
 from __future__ import annotations
 
+from ..atomic import atomic_path, atomic_write_text
+
 import json
 import math
 import os
@@ -498,14 +500,8 @@ def reconstruction_figure(
     if title:
         fig.suptitle(title, fontsize=10)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 
@@ -515,14 +511,7 @@ def reconstruction_figure(
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    atomic_write_text(path, text)
 
 
 def _write_metrics(path: Path, rows: list[dict[str, Any]]) -> None:

@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..atomic import atomic_torch_save, atomic_write_bytes
+from ..atomic import atomic_write_json as _atomic_write_json
 from ..models.methods import get_method
 from ..tactile import TactileConfig
 from ..tasks.base import EnvConfig, VTDexEnv
@@ -105,23 +107,8 @@ class RunConfig:
         return self.out or os.path.join("runs", self.task, self.method, f"seed{self.seed}")
 
 
-def atomic_write_bytes(path: str, data: bytes) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def atomic_write_json(path: str, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, default=_json_default) + "\n").encode())
-
-
-def atomic_torch_save(obj: Any, path: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    _atomic_write_json(path, obj, default=_json_default)
 
 
 def _json_default(o):

@@ -88,6 +88,7 @@ import numpy as np
 
 from ..sim import scene
 from ..sim.hand import FINGERTIP_BODIES, attach_hand, hand_names
+from ..sim.quat import quat_conj, quat_mul  # noqa: F401  (re-exported)
 from .base import EnvConfig, Task, VTDexEnv
 
 GIVER, RECEIVER = "giver/", "receiver/"
@@ -341,17 +342,6 @@ class UserHandoverObject:
 
 
 # -- quaternions (w, x, y, z) ------------------------------------------------------------------------------
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return np.asarray(q, dtype=float) * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 def quat_about(axis, angle: np.ndarray) -> np.ndarray:

@@ -47,6 +47,7 @@ import numpy as np
 from ..sim import scene
 from ..sim.hand import attach_hand
 from ..sim.user_objects import UserObject, load_user_object
+from ..sim.quat import quat_conj, quat_mul  # noqa: F401  (re-exported)
 from .base import EnvConfig, Task, VTDexEnv
 
 NUM_SLOTS = 4
@@ -295,17 +296,6 @@ def add_object_body(spec: mujoco.MjSpec, obj, pos, friction: float = OBJECT_FRIC
 
 
 # -- quaternion helpers (MuJoCo order w, x, y, z; arrays (..., 4)) ----------------------------------------
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return np.asarray(q, dtype=float) * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -69,7 +69,7 @@ def test_cap_turns_under_torque_and_success_latches():
     cap_d = env.task.cap_d
     qfrc = env.sim.batch.bind("qfrc_applied")
     a = -np.ones((2, 20))  # fingers straight: nothing touches the cap
-    qfrc[:, cap_d] = 0.05  # N m; damping 0.1 -> about 0.5 rad/s
+    qfrc[:, cap_d] = 0.5 * env.task.config.cap_damping  # N m: steady speed torque / damping = 0.5 rad/s
     for _ in range(60):
         env.step(a)
     theta = env.task.cap_angle(env)

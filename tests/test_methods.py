@@ -52,7 +52,7 @@ def test_ppo_iterations_and_frozen_encoders(tmp_path, monkeypatch, method):
     frozen_before = {k: v.clone() for k, v in pipe.state_dict().items()}
     actor_before = {k: v.clone() for k, v in trainer.alg.actor.state_dict().items()}
     obs = trainer.vec.get_observations()
-    assert set(obs.keys()) == set(trainer.groups)
+    assert set(obs.keys()) == set(trainer.groups) | set(trainer.critic_groups)
     if get_method(method).needs_images and get_method(method).frozen:
         assert "image" not in obs.keys()  # the buffer holds features, not images
     trainer.train(2)

@@ -84,7 +84,9 @@ def cmd_train(args) -> int:
                     max_minutes=args.max_minutes, privileged=not args.no_privileged,
                     objects=tuple(args.object) if args.object else None, camera=args.camera,
                     image_size=args.image_size, render_workers=args.render_workers,
-                    weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16)
+                    weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
+                    torch_threads=args.torch_threads, action_ema=args.action_ema,
+                    asymmetric=not args.symmetric)
     trainer = train(cfg, resume=args.resume, quiet=args.quiet)
     _print_curve_summary(trainer.history_path)
     print(f"run folder: {trainer.run_dir}")
@@ -154,6 +156,26 @@ def cmd_view(args) -> int:
     return 0
 
 
+def cmd_calibrate(args) -> int:
+    from .calibrate import calibrate, card_markdown, write_card
+
+    quiet = args.json
+    card = calibrate(args.task, episodes=args.episodes, seed=args.seed, feasibility=args.feasibility,
+                     feasibility_episodes=args.feasibility_episodes, generations=args.generations,
+                     population=args.population, nthread=args.threads,
+                     log=(lambda *a, **k: None) if quiet else print)
+    command = "vtdex calibrate " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [f"--task {args.task}"])
+    if args.out:
+        js, md = write_card(card, args.out, command)
+        if not quiet:
+            print(f"written: {js}, {md}")
+    if args.json:
+        print(json.dumps(card, indent=1))
+    else:
+        print(card_markdown(card, command))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vtdex", description="visual-tactile dexterous manipulation benchmark")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -174,6 +196,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--iterations", type=int, default=None, help="total iterations (also when resuming)")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
+    p.add_argument("--torch-threads", type=int, default=0, help="torch intra-op threads (0 = torch's default)")
+    p.add_argument("--action-ema", type=float, default=1.0,
+                   help="joint-target smoothing a in (0, 1]: target = a*new + (1-a)*previous (1 = off)")
+    p.add_argument("--symmetric", action="store_true",
+                   help="the critic sees only the actor's inputs (default: the critic also gets privileged state)")
     p.add_argument("--out", default=None, help="run folder (default runs/<task>/<method>/seed<k>)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this wall time (checkpointed)")
@@ -203,6 +230,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tac-hysteresis", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None)
     p.add_argument("--mask", choices=["vis", "tac"], default=None, help="zero one modality at deployment")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("calibrate", help="calibration card: zero / random / smoothed-random / feasibility success")
+    p.add_argument("--task", default="bottle_cap")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per object and policy")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--feasibility", action="store_true", help="also search an open-loop motion per object")
+    p.add_argument("--feasibility-episodes", type=int, default=10, help="replays of the found motion per object")
+    p.add_argument("--generations", type=int, default=8)
+    p.add_argument("--population", type=int, default=32)
+    p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
+    p.add_argument("--out", default=None, help="folder for <task>.json and <task>.md (e.g. docs/calibration)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("view", help="render a task scene to a PNG")
     p.add_argument("--task", default="bottle_cap")

@@ -85,6 +85,10 @@ class RunConfig:
     random_weights: bool = False
     """Build pretrained encoders with random weights (smoke tests only; results are meaningless)."""
     bf16: bool = False
+    asymmetric: bool = True
+    """The critic also sees the task's privileged state (the actor keeps the benchmark's inputs)."""
+    action_ema: float = 1.0
+    """Joint-target smoothing factor (1 = off, the benchmark); see EnvConfig.action_ema."""
 
     def resolved_preset(self) -> PPOPreset:
         if self.preset not in PRESETS:
@@ -123,14 +127,14 @@ def _json_default(o):
 
 def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthread: int = 0,
              tactile: dict | None = None, objects=None, camera: str | None = None, image_size: int = 224,
-             render_workers: int = 0) -> VTDexEnv:
+             render_workers: int = 0, action_ema: float = 1.0) -> VTDexEnv:
     task = make_task(task_name)
     tac = dict(tactile or {})
     if "hysteresis" in tac and tac["hysteresis"] is not None:
         tac["hysteresis"] = tuple(tac["hysteresis"])
     cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread, tactile=TactileConfig(**tac),
                     objects=tuple(objects) if objects else None, camera=camera, image_size=image_size,
-                    render_workers=render_workers)
+                    render_workers=render_workers, action_ema=action_ema)
     return VTDexEnv(task, cfg)
 
 
@@ -144,10 +148,12 @@ def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "s
     env = make_env(config.task, num_envs, seed, split, config.nthread,
                    config.tactile if tactile is None else tactile, objects,
                    camera=config.camera if method.needs_images else None, image_size=size,
-                   render_workers=config.render_workers)
+                   render_workers=config.render_workers, action_ema=config.action_ema)
     pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
     groups = policy_groups(config.method, type(env.task), config.privileged)
-    return env, RslRlVecEnv(env, groups=groups, pipeline=pipeline), groups
+    critic = critic_groups(groups, config.asymmetric)
+    vec_groups = list(dict.fromkeys(groups + critic))
+    return env, RslRlVecEnv(env, groups=vec_groups, pipeline=pipeline), (groups, critic)
 
 
 def policy_groups(method_name: str, task_cls, privileged: bool = True) -> list[str]:
@@ -157,7 +163,16 @@ def policy_groups(method_name: str, task_cls, privileged: bool = True) -> list[s
     return groups
 
 
-def rsl_train_cfg(preset: PPOPreset, method_name: str, groups: list[str] | None = None) -> dict:
+def critic_groups(actor_groups: list[str], asymmetric: bool = True) -> list[str]:
+    """The critic's groups: the actor's, plus the privileged state when the critic is asymmetric."""
+    groups = list(actor_groups)
+    if asymmetric and "privileged" not in groups:
+        groups.append("privileged")
+    return groups
+
+
+def rsl_train_cfg(preset: PPOPreset, method_name: str, groups: list[str] | None = None,
+                  critic: list[str] | None = None) -> dict:
     from rsl_rl.algorithms import PPO
     from rsl_rl.models import MLPModel
     from rsl_rl.modules.distribution import GaussianDistribution
@@ -172,7 +187,8 @@ def rsl_train_cfg(preset: PPOPreset, method_name: str, groups: list[str] | None 
     return {
         "num_steps_per_env": preset.num_steps_per_env,
         "save_interval": preset.save_interval,
-        "obs_groups": {"actor": list(groups or method.obs_groups), "critic": list(groups or method.obs_groups)},
+        "obs_groups": {"actor": list(groups or method.obs_groups),
+                       "critic": list(critic or groups or method.obs_groups)},
         "actor": {**common, "distribution_cfg": {"class_name": GaussianDistribution, "init_std": preset.init_std,
                                                  "std_type": "log"}},
         "critic": dict(common),
@@ -201,11 +217,11 @@ class Trainer:
         os.makedirs(self.ckpt_dir, exist_ok=True)
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
-        self.env, self.vec, self.groups = build_run_env(config, self.preset.num_envs, config.seed, "seen",
-                                                        objects=config.objects)
+        self.env, self.vec, (self.groups, self.critic_groups) = build_run_env(
+            config, self.preset.num_envs, config.seed, "seen", objects=config.objects)
         from rsl_rl.algorithms import PPO
 
-        self.train_cfg = rsl_train_cfg(self.preset, config.method, self.groups)
+        self.train_cfg = rsl_train_cfg(self.preset, config.method, self.groups, self.critic_groups)
         import contextlib
         import io
 
@@ -296,7 +312,7 @@ class Trainer:
                     t_collect = time.time() - t0
                     self.alg.compute_returns(obs)
                 t1 = time.time()
-                losses = self.alg.update()
+                losses, _stats = self.alg.update()  # rsl-rl-lib 6.x: (losses, statistics)
                 t_learn = time.time() - t1
                 self.iteration += 1
                 fin = self.vec.finished

@@ -14,13 +14,27 @@ HAND_KNUCKLE_MID = np.array([0.022, 0.01, 0.387])  # midway between the index an
 HAND_PALM_SURFACE_Y = -0.0011  # palm collision box face: palm body at y=+0.01, box half-size 0.0111
 
 
-def new_scene(timestep: float, iterations: int = 30, ls_iterations: int = 15) -> mujoco.MjSpec:
+# The contact model of every task (docs/deviations.md, "contacts"): elliptic friction cones with
+# impratio 10, the MuJoCo Menagerie Shadow Hand setting. With pyramidal cones and impratio 1 the
+# fingertips slip on a 2-4 cm cap: an open-loop turning motion that turns the cap 6.26 rad under
+# these settings turns it 0.00 rad under the old ones (same actions replayed).
+CONTACT_CONE = "elliptic"
+IMPRATIO = 10.0
+_CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
+
+
+def new_scene(timestep: float, iterations: int = 30, ls_iterations: int = 15, cone: str | None = None,
+              impratio: float | None = None) -> mujoco.MjSpec:
     spec = mujoco.MjSpec()
     spec.compiler.degree = False  # MjSpec's default unit is degrees; all our angles are radians
     spec.option.timestep = timestep
     spec.option.iterations = iterations
     spec.option.ls_iterations = ls_iterations
-    spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    cone = CONTACT_CONE if cone is None else cone
+    if cone not in _CONES:
+        raise ValueError(f"contact cone must be one of {sorted(_CONES)}, got {cone!r}")
+    spec.option.cone = _CONES[cone]
+    spec.option.impratio = IMPRATIO if impratio is None else float(impratio)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.visual.global_.offwidth = 640
     spec.visual.global_.offheight = 640

@@ -48,6 +48,8 @@ class EnvConfig:
     image_size: int = 224
     render_workers: int = 0
     """0 renders in this process; k > 0 spreads rendering over k worker processes (one GL context each)."""
+    action_ema: float = 1.0
+    """Joint-target smoothing: target = a * new + (1 - a) * previous target; 1 = off (the benchmark)."""
 
 
 class Task:
@@ -144,6 +146,8 @@ class VTDexEnv(VectorEnv):
         cfg = self.cfg
         if cfg.num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {cfg.num_envs}")
+        if not (0.0 < cfg.action_ema <= 1.0):
+            raise ValueError(f"action_ema must be in (0, 1] (1 = no smoothing), got {cfg.action_ema}")
         if cfg.substeps < 1 or not (0 < cfg.timestep <= 0.02):
             raise ValueError(f"need substeps >= 1 and 0 < timestep <= 0.02 s, got {cfg.substeps}, {cfg.timestep}")
         self.num_envs = cfg.num_envs
@@ -247,6 +251,9 @@ class VTDexEnv(VectorEnv):
         actions = self._check_actions(actions)
         self.last_actions[:] = actions
         targets = self.ctrl_lo + 0.5 * (actions + 1.0) * (self.ctrl_hi - self.ctrl_lo)
+        if self.cfg.action_ema < 1.0:  # the previous target is the reset pose right after a reset
+            a = self.cfg.action_ema
+            targets = a * targets + (1.0 - a) * self.sim.ctrl[:, self.act_ids]
         self.sim.ctrl[:, self.act_ids] = targets
         self.sim.step(self.cfg.substeps)
         unstable = self._unstable()

@@ -35,7 +35,8 @@ class BottleCapConfig:
     success_angle: float = 6.0
     terminate_angle: float = 6.15
     touch_gate: bool = True
-    cap_damping: float = 0.1
+    cap_damping: float = 0.01
+    """Viscous cap damping (N m s/rad); the original's 0.1 sits on a drive-less DOF (deviations)."""
     cap_friction: float = 1.0
     palm_clearance: float = 0.035
     """Palm surface height above the cap's top at the zero pose (m)."""

@@ -1,0 +1,257 @@
+"""Calibration cards: is a task hard for chance, solvable, and what does each reward term weigh?
+
+`vtdex calibrate --task T` rolls out, on the seen and the unseen objects,
+
+* ``zero``: the zero action (every joint target at the middle of its range),
+* ``random``: actions drawn uniformly from [-1, 1] every step,
+* ``smoothed_random``: the same random actions through a moving average of the joint targets
+  (``EnvConfig.action_ema``), which explores with slower, larger finger motions,
+* optionally ``feasibility``: an open-loop periodic finger motion found by a cross-entropy search
+  on each object (a proof that the task can be solved in our physics), replayed from fresh resets,
+
+and reports success per object and split, the mean per-episode maximum task progress, the mean
+per-step value of every reward term under the random policy, and the physics cost in env steps/s.
+The card is written as JSON and Markdown (`docs/calibration/<task>.md`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+POLICIES = ("zero", "random", "smoothed_random")
+SMOOTH_EMA = 0.25
+
+
+@dataclass
+class RolloutResult:
+    success: np.ndarray  # (n_objects,) success rate
+    progress_max: np.ndarray  # (n_objects,) mean per-episode maximum progress
+    episodes: np.ndarray  # (n_objects,)
+    reward_terms: dict  # term -> mean per step
+    env_steps_per_s: float
+
+
+def _env(task: str, split: str, num_envs: int, seed: int, action_ema: float = 1.0, objects=None, nthread: int = 0):
+    from .rl.train import make_env
+
+    return make_env(task, num_envs, seed, split, nthread=nthread, objects=objects, action_ema=action_ema)
+
+
+def envs_for(n_objects: int, episodes: int, cap: int = 64) -> int:
+    """A multiple of the object count: the same number of envs for every object."""
+    n = max(n_objects, min(cap, n_objects * episodes))
+    return int(np.ceil(n / n_objects) * n_objects)
+
+
+def rollout(env, policy, episodes: int) -> RolloutResult:
+    """Step `env` with `policy(t, obs) -> actions` until every object has `episodes` finished episodes."""
+    n_obj = len(env.objects)
+    counts = np.zeros(n_obj, dtype=int)
+    succ = np.zeros(n_obj)
+    prog = np.zeros(n_obj)
+    sums: dict[str, float] = {}
+    steps = 0
+    obs, _ = env.reset(seed=env.cfg.seed)
+    t0 = time.perf_counter()
+    t = 0
+    while counts.min() < episodes:
+        obs, _, _, _, info = env.step(policy(t, obs))
+        t += 1
+        steps += env.num_envs
+        for k, v in info["reward_terms"].items():
+            sums[k] = sums.get(k, 0.0) + float(np.mean(v))
+        ep = info.get("episode")
+        if ep is None:
+            continue
+        for obj, ok, pm in zip(ep["object"], ep["success"], ep["progress_max"]):
+            if counts[obj] < episodes:
+                counts[obj] += 1
+                succ[obj] += float(ok)
+                prog[obj] += float(pm)
+    elapsed = time.perf_counter() - t0
+    return RolloutResult(succ / counts, prog / counts, counts, {k: v / t for k, v in sums.items()}, steps / elapsed)
+
+
+def make_policy(kind: str, num_envs: int, num_actions: int, seed: int):
+    rng = np.random.default_rng(seed)
+    if kind == "zero":
+        zeros = np.zeros((num_envs, num_actions), np.float32)
+        return lambda t, obs: zeros
+    if kind in ("random", "smoothed_random"):
+        return lambda t, obs: rng.uniform(-1.0, 1.0, size=(num_envs, num_actions)).astype(np.float32)
+    raise ValueError(f"unknown calibration policy {kind!r}; choose one of {', '.join(POLICIES)}")
+
+
+# -- feasibility: an open-loop periodic motion found by a cross-entropy search ----------------------------
+@dataclass
+class Motion:
+    """a_t = clip(offset + amplitude * sin(2 pi t / period + phase), -1, 1), per action dimension."""
+
+    offset: np.ndarray
+    amplitude: np.ndarray
+    phase: np.ndarray
+    period: float
+
+    def actions(self, t: int) -> np.ndarray:
+        return np.clip(self.offset + self.amplitude * np.sin(2 * np.pi * t / self.period + self.phase), -1, 1)
+
+
+def _batch_actions(params: np.ndarray, t: int, period: float) -> np.ndarray:
+    """params (P, 3, A): offset, amplitude, phase per candidate."""
+    off, amp, ph = params[:, 0], params[:, 1], params[:, 2]
+    return np.clip(off + amp * np.sin(2 * np.pi * t / period + ph), -1, 1).astype(np.float32)
+
+
+def search_motion(task: str, obj: str, population: int = 32, generations: int = 8, elite: int = 6,
+                  period_steps: float = 20.0, seed: int = 0, horizon: int | None = None,
+                  nthread: int = 0, log=None) -> tuple[Motion, float]:
+    """Cross-entropy search over periodic open-loop motions on one object; fitness = episode max progress.
+
+    Returns the best motion and its fitness (from one noisy reset per candidate).
+    """
+    env = _env(task, "seen", population, seed, objects=(obj,), nthread=nthread)
+    a_dim = env.num_actions
+    horizon = horizon or env.episode_length
+    rng = np.random.default_rng(seed)
+    mean = np.zeros((3, a_dim))
+    mean[1] = 0.5
+    std = np.stack([np.full(a_dim, 0.5), np.full(a_dim, 0.3), np.full(a_dim, np.pi)])
+    best, best_fit = None, -np.inf
+    for g in range(generations):
+        params = mean + std * rng.standard_normal((population, 3, a_dim))
+        params[:, 1] = np.abs(params[:, 1])
+        env.reset(seed=seed + g)
+        fit = np.full(population, -np.inf)
+        done_any = np.zeros(population, bool)
+        for t in range(horizon):
+            _, _, term, trunc, info = env.step(_batch_actions(params, t, period_steps))
+            fit = np.where(done_any, fit, np.maximum(fit, env.episode_progress_max))
+            ep = info.get("episode")
+            if ep is not None:  # keep the finished episode's maximum, then ignore the fresh one
+                fit[ep["ids"]] = np.where(done_any[ep["ids"]], fit[ep["ids"]],
+                                          np.maximum(fit[ep["ids"]], ep["progress_max"]))
+                done_any[ep["ids"]] = True
+        order = np.argsort(-fit)
+        el = params[order[:elite]]
+        mean, std = el.mean(axis=0), el.std(axis=0) + np.array([0.05, 0.03, 0.1])[:, None]
+        if fit[order[0]] > best_fit:
+            best_fit, best = float(fit[order[0]]), params[order[0]].copy()
+        if log:
+            log(f"  {obj}: generation {g + 1}/{generations}: best {fit[order[0]]:.2f}, elite mean "
+                f"{fit[order[:elite]].mean():.2f}")
+    env.close()
+    return Motion(best[0], best[1], best[2], period_steps), best_fit
+
+
+def replay_motion(task: str, split: str, obj: str, motion: Motion, episodes: int, seed: int,
+                  nthread: int = 0) -> RolloutResult:
+    env = _env(task, split, episodes, seed, objects=(obj,), nthread=nthread)
+
+    def policy(t, obs):  # every env restarts the motion's clock at its own reset
+        phase_t = env.progress_buf.copy()
+        return np.clip(motion.offset + motion.amplitude * np.sin(2 * np.pi * phase_t[:, None] / motion.period
+                                                                  + motion.phase), -1, 1).astype(np.float32)
+
+    res = rollout(env, policy, 1)
+    env.close()
+    return res
+
+
+# -- the card -----------------------------------------------------------------------------------------------
+def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool = False,
+              feasibility_episodes: int = 10, generations: int = 8, population: int = 32,
+              nthread: int = 0, log=print) -> dict:
+    from .tasks.registry import make_task
+
+    t = make_task(task)
+    card = {"task": task, "episodes_per_object": episodes, "seed": seed, "smooth_ema": SMOOTH_EMA,
+            "policies": {}, "reward_terms_random": {}, "env_steps_per_s": {}}
+    for split in ("seen", "unseen"):
+        names = t.object_names(split)
+        for kind in POLICIES:
+            n_env = envs_for(len(names), episodes)
+            env = _env(task, split, n_env, seed, action_ema=SMOOTH_EMA if kind == "smoothed_random" else 1.0,
+                       nthread=nthread)
+            res = rollout(env, make_policy(kind, n_env, env.num_actions, seed), episodes)
+            env.close()
+            entry = card["policies"].setdefault(kind, {})
+            entry[split] = {"success_rate": float(np.mean(res.success)), "episodes": int(res.episodes.sum()),
+                            "mean_progress_max": float(np.mean(res.progress_max)),
+                            "objects": {n: {"success_rate": float(s), "mean_progress_max": float(p)}
+                                        for n, s, p in zip(names, res.success, res.progress_max)}}
+            if kind == "random":
+                card["reward_terms_random"][split] = res.reward_terms
+            card["env_steps_per_s"].setdefault(kind, {})[split] = res.env_steps_per_s
+            log(f"{task} {split:6s} {kind:16s} success {100 * np.mean(res.success):5.1f}%  "
+                f"max progress {np.mean(res.progress_max):.3f}  ({res.env_steps_per_s:,.0f} env steps/s)")
+    if feasibility:
+        card["feasibility"] = {}
+        for split in ("seen", "unseen"):
+            per = {}
+            for name in t.object_names(split):
+                motion, fit = search_motion(task, name, population=population, generations=generations, seed=seed,
+                                            nthread=nthread, log=log)
+                res = replay_motion(task, split, name, motion, feasibility_episodes, seed + 1, nthread=nthread)
+                per[name] = {"search_best_progress": fit, "success_rate": float(res.success[0]),
+                             "mean_progress_max": float(res.progress_max[0]), "episodes": int(res.episodes[0]),
+                             "motion": {"offset": motion.offset.tolist(), "amplitude": motion.amplitude.tolist(),
+                                        "phase": motion.phase.tolist(), "period_steps": motion.period}}
+                log(f"{task} {split} feasibility {name}: {100 * res.success[0]:.0f}% of {int(res.episodes[0])} "
+                    f"(search best progress {fit:.2f})")
+            card["feasibility"][split] = {"success_rate": float(np.mean([p["success_rate"] for p in per.values()])),
+                                          "objects": per}
+    return card
+
+
+def card_markdown(card: dict, command: str) -> str:
+    lines = [f"# Calibration card: `{card['task']}`", "", f"Produced by `{command}` "
+             f"({card['episodes_per_object']} episodes per object and policy, seed {card['seed']}).", "",
+             "| policy | seen success | unseen success | seen mean max progress | unseen mean max progress | env steps/s |",
+             "|---|---|---|---|---|---|"]
+    for kind, entry in card["policies"].items():
+        s, u = entry["seen"], entry["unseen"]
+        sps = card["env_steps_per_s"][kind]["seen"]
+        label = kind if kind != "smoothed_random" else f"smoothed_random (target EMA {card['smooth_ema']})"
+        lines.append(f"| {label} | {100 * s['success_rate']:.1f}% | {100 * u['success_rate']:.1f}% | "
+                     f"{s['mean_progress_max']:.3f} | {u['mean_progress_max']:.3f} | {sps:,.0f} |")
+    if "feasibility" in card:
+        f = card["feasibility"]
+        lines.append(f"| feasibility (open-loop search per object) | {100 * f['seen']['success_rate']:.1f}% | "
+                     f"{100 * f['unseen']['success_rate']:.1f}% | | | |")
+    lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",
+              "| term | seen | unseen |", "|---|---|---|"]
+    rs = card["reward_terms_random"]
+    for k in rs["seen"]:
+        lines.append(f"| {k} | {rs['seen'][k]:.4f} | {rs['unseen'].get(k, float('nan')):.4f} |")
+    lines += ["", "Success per object (random / smoothed random):", "", "| split | object | random | smoothed |",
+              "|---|---|---|---|"]
+    for split in ("seen", "unseen"):
+        r = card["policies"]["random"][split]["objects"]
+        sm = card["policies"]["smoothed_random"][split]["objects"]
+        for name in r:
+            lines.append(f"| {split} | {name} | {100 * r[name]['success_rate']:.0f}% | "
+                         f"{100 * sm[name]['success_rate']:.0f}% |")
+    if "feasibility" in card:
+        lines += ["", "Feasibility per object (open-loop motion replayed from fresh noisy resets):", "",
+                  "| split | object | success | mean max progress |", "|---|---|---|---|"]
+        for split in ("seen", "unseen"):
+            for name, p in card["feasibility"][split]["objects"].items():
+                lines.append(f"| {split} | {name} | {100 * p['success_rate']:.0f}% ({p['episodes']} ep.) | "
+                             f"{p['mean_progress_max']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_card(card: dict, out_dir: str, command: str) -> tuple[str, str]:
+    from .atomic import atomic_write_bytes
+
+    os.makedirs(out_dir, exist_ok=True)
+    js = os.path.join(out_dir, f"{card['task']}.json")
+    md = os.path.join(out_dir, f"{card['task']}.md")
+    atomic_write_bytes(js, (json.dumps(card, indent=1) + "\n").encode())
+    atomic_write_bytes(md, card_markdown(card, command).encode())
+    return js, md

@@ -7,11 +7,14 @@ export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
 .PHONY: demo test install bench clean
 
-$(BIN)/vtdex: pyproject.toml
+LOCK := requirements.lock
+
+# Installs come from the lock file (exact versions, torch 2.14.1 from local disk on the project
+# machines); the package itself is installed editable without resolving anything again.
+$(BIN)/vtdex: pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	# torch/torchvision first: these versions come from local disk on the project machines
-	$(BIN)/pip install -q "torch==2.14.1" "torchvision==0.29.1"
-	$(BIN)/pip install -q -e ".[test]"
+	$(BIN)/pip install -q -r $(LOCK)
+	$(BIN)/pip install -q --no-deps -e .
 	touch $(BIN)/vtdex
 
 install: $(BIN)/vtdex

@@ -169,15 +169,16 @@ def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool =
     from .tasks.registry import make_task
 
     t = make_task(task)
-    card = {"task": task, "episodes_per_object": episodes, "seed": seed, "smooth_ema": SMOOTH_EMA,
+    card = {"task": task, "episodes_per_split": episodes, "seed": seed, "smooth_ema": SMOOTH_EMA,
             "policies": {}, "reward_terms_random": {}, "env_steps_per_s": {}}
     for split in ("seen", "unseen"):
         names = t.object_names(split)
+        per_object = int(np.ceil(episodes / len(names)))  # at least `episodes` episodes per split
         for kind in POLICIES:
-            n_env = envs_for(len(names), episodes)
+            n_env = envs_for(len(names), per_object)
             env = _env(task, split, n_env, seed, action_ema=SMOOTH_EMA if kind == "smoothed_random" else 1.0,
                        nthread=nthread)
-            res = rollout(env, make_policy(kind, n_env, env.num_actions, seed), episodes)
+            res = rollout(env, make_policy(kind, n_env, env.num_actions, seed), per_object)
             env.close()
             entry = card["policies"].setdefault(kind, {})
             entry[split] = {"success_rate": float(np.mean(res.success)), "episodes": int(res.episodes.sum()),
@@ -210,7 +211,8 @@ def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool =
 
 def card_markdown(card: dict, command: str) -> str:
     lines = [f"# Calibration card: `{card['task']}`", "", f"Produced by `{command}` "
-             f"({card['episodes_per_object']} episodes per object and policy, seed {card['seed']}).", "",
+             f"(at least {card['episodes_per_split']} episodes per split and policy, the same number on every "
+             f"object; seed {card['seed']}).", "",
              "| policy | seen success | unseen success | seen mean max progress | unseen mean max progress | env steps/s |",
              "|---|---|---|---|---|---|"]
     for kind, entry in card["policies"].items():

@@ -76,20 +76,51 @@ def _weights_dict(items) -> dict:
     return out
 
 
+TRAIN_DEFAULTS = {"task": "bottle_cap", "method": "base", "seed": 0, "preset": "quick"}
+"""Defaults of the options that identify a run (argparse leaves them None, so that what the user gave
+explicitly is known and checked against the saved run when resuming)."""
+
+
 def cmd_train(args) -> int:
+    import signal
+
     from .rl.train import RunConfig, train
 
-    cfg = RunConfig(task=args.task, method=args.method, seed=args.seed, preset=args.preset, num_envs=args.num_envs,
+    if args.iterations is not None and args.iterations < 0:
+        raise ValueError(f"--iterations must be >= 0, got {args.iterations}")
+    if args.num_envs is not None and args.num_envs < 1:
+        raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
+    if args.checkpoint_minutes is not None and args.checkpoint_minutes < 0:
+        raise ValueError(f"--checkpoint-minutes must be >= 0 (0: only every save_interval), got {args.checkpoint_minutes}")
+    explicit = {k: getattr(args, k) for k in ("task", "method", "seed", "preset", "num_envs", "out")
+                if getattr(args, k) is not None}
+    ident = {k: explicit.get(k, default) for k, default in TRAIN_DEFAULTS.items()}
+    cfg = RunConfig(**ident, num_envs=args.num_envs,
                     iterations=args.iterations, nthread=args.threads, tactile=_tactile_dict(args), out=args.out,
                     max_minutes=args.max_minutes, privileged=not args.no_privileged,
                     objects=tuple(args.object) if args.object else None, camera=args.camera,
                     image_size=args.image_size, render_workers=args.render_workers,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
                     torch_threads=args.torch_threads, action_ema=args.action_ema,
-                    asymmetric=not args.symmetric)
-    trainer = train(cfg, resume=args.resume, quiet=args.quiet)
-    _print_curve_summary(trainer.history_path)
+                    asymmetric=not args.symmetric,
+                    checkpoint_minutes=2.0 if args.checkpoint_minutes is None else args.checkpoint_minutes)
+    run = args.resume or cfg.run_dir()
+    try:
+        trainer = train(cfg, resume=args.resume, quiet=args.quiet, overwrite=args.overwrite, explicit=explicit)
+    except KeyboardInterrupt:
+        print(f"vtdex train: interrupted; the last finished iteration is saved. Continue with "
+              f"`vtdex train --resume {run}`", file=sys.stderr)
+        return 130
+    if os.path.exists(trainer.history_path):
+        _print_curve_summary(trainer.history_path)
+    else:
+        print(f"0 iterations: wrote {os.path.join(trainer.run_dir, 'config.json')}, nothing trained "
+              f"(train it with `vtdex train --resume {trainer.run_dir} --iterations N`)")
     print(f"run folder: {trainer.run_dir}")
+    if trainer.interrupted:
+        print(f"vtdex train: stopped by {trainer.interrupted} at iteration {trainer.iteration} (checkpoint saved); "
+              f"continue with `vtdex train --resume {trainer.run_dir}`", file=sys.stderr)
+        return 128 + int(getattr(signal, trainer.interrupted))
     return 0
 
 
@@ -123,8 +154,10 @@ def cmd_eval(args) -> int:
             overrides["hysteresis"] = tuple(args.tac_hysteresis)
         if args.mask is not None:
             overrides["mask"] = args.mask
+    if args.num_envs is not None and args.num_envs < 1:
+        raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
     result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
-                      seed=args.seed, tactile=overrides)
+                      seed=args.seed, tactile=overrides, checkpoint=args.checkpoint)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -189,10 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_methods)
 
     p = sub.add_parser("train", help="train a PPO policy")
-    p.add_argument("--task", default="bottle_cap")
-    p.add_argument("--method", default="base")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--preset", default="quick", choices=["quick", "paper"])
+    p.add_argument("--task", default=None, help="task (default bottle_cap; when resuming: the run's)")
+    p.add_argument("--method", default=None, help="representation method (default base; when resuming: the run's)")
+    p.add_argument("--seed", type=int, default=None, help="seed (default 0; when resuming: the run's)")
+    p.add_argument("--preset", default=None, choices=["quick", "paper"], help="default quick")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--iterations", type=int, default=None, help="total iterations (also when resuming)")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
@@ -203,7 +236,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the critic sees only the actor's inputs (default: the critic also gets privileged state)")
     p.add_argument("--out", default=None, help="run folder (default runs/<task>/<method>/seed<k>)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start over in a folder that holds a run (the old one is moved to DIR.old-<timestamp>)")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this wall time (checkpointed)")
+    p.add_argument("--checkpoint-minutes", type=float, default=None, metavar="M",
+                   help="rewrite checkpoints/latest.pt at least every M minutes (default 2; 0: only every "
+                        "save_interval iterations)")
     p.add_argument("--object", action="append", default=None,
                    help="object name or a user mesh (.obj/.stl) / MJCF (.xml) path; repeatable")
     p.add_argument("--no-privileged", action="store_true", help="hand-over: the actor sees no privileged state")
@@ -224,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="episodes per object")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--checkpoint", default=None, metavar="PATH",
+                   help="evaluate this checkpoint (e.g. RUN_DIR/checkpoints/model_<it>.pt) instead of latest.pt")
     p.add_argument("--json", action="store_true")
     p.add_argument("--tac-threshold", type=float, default=None, help="override the run's pad threshold (N)")
     p.add_argument("--tac-noise", type=float, default=None, help="Gaussian force noise at evaluation (N)")
@@ -233,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("calibrate", help="calibration card: zero / random / smoothed-random / feasibility success")
     p.add_argument("--task", default="bottle_cap")
-    p.add_argument("--episodes", type=int, default=100, help="episodes per object and policy")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per split and policy (spread over objects)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--feasibility", action="store_true", help="also search an open-loop motion per object")
     p.add_argument("--feasibility-episodes", type=int, default=10, help="replays of the found motion per object")

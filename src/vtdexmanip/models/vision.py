@@ -93,6 +93,7 @@ torchvision file has none).
 from __future__ import annotations
 
 from ..atomic import atomic_torch_save
+from ..safe_load import safe_torch_load
 
 import math
 import os
@@ -556,16 +557,16 @@ def _is_torchscript(path: Path) -> bool:
         return any(n.endswith("/constants.pkl") or "/code/" in n for n in zf.namelist())
 
 
-def _read_payload(path: Path, trust_pickle: bool) -> Any:
-    try:
-        if _is_torchscript(path):
+def _read_payload(path: Path) -> Any:
+    """The file's contents, read without running code from it (weights-only, see ``safe_load``)."""
+    if _is_torchscript(path):
+        try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 return dict(torch.jit.load(str(path), map_location="cpu").state_dict())
-        return torch.load(path, map_location="cpu", weights_only=not trust_pickle)
-    except Exception as err:  # noqa: BLE001 -- re-raised with the file name
-        hint = "" if trust_pickle else " (if you trust the file and it holds pickled objects, pass trust_pickle=True)"
-        raise ValueError(f"could not read checkpoint {path}: {err}{hint}") from err
+        except Exception as err:  # noqa: BLE001 -- re-raised with the file name
+            raise ValueError(f"could not read checkpoint {path}: {err}") from err
+    return safe_torch_load(path, "cpu", what="checkpoint")
 
 
 def _is_state_dict(obj: Any) -> bool:
@@ -839,14 +840,14 @@ class BackboneSpec:
         return (self.feature_dim,)
 
     def read_state_dict(
-        self, path: str | os.PathLike, encoder: nn.Module, trust_pickle: bool = False
+        self, path: str | os.PathLike, encoder: nn.Module
     ) -> dict[str, torch.Tensor]:
         """Read ``path`` (original or our format), map it to ``encoder``'s key names and check it
         strictly against ``encoder``. Returns the state dict to load."""
         path = Path(path).expanduser()
         if not path.is_file():
             raise self.missing_weights_error(path)
-        payload = _read_payload(path, trust_pickle)
+        payload = _read_payload(path)
         if isinstance(payload, Mapping) and payload.get("format") == CHECKPOINT_FORMAT:
             if payload.get("name") != self.name:
                 raise ValueError(f"{path} holds weights of backbone {payload.get('name')!r}, not {self.name!r}")
@@ -1016,10 +1017,10 @@ class VisionBackbone(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self.encode(self.preprocess(images))
 
-    def load_weights(self, path: str | os.PathLike | bool, trust_pickle: bool = False) -> "VisionBackbone":
+    def load_weights(self, path: str | os.PathLike | bool) -> "VisionBackbone":
         """Fill the encoder from ``path`` (original format or ours; ``"default"`` = the local store)."""
         file = self.spec.resolve_weights(path)
-        state = self.spec.read_state_dict(file, self.encoder, trust_pickle=trust_pickle)
+        state = self.spec.read_state_dict(file, self.encoder)
         self.encoder.load_state_dict(state, strict=True)
         self.weights_path = str(file)
         return self
@@ -1047,7 +1048,6 @@ def build_backbone(
     input_size: int | Sequence[int] | None = None,
     *,
     clip_norm: bool = False,
-    trust_pickle: bool = False,
 ) -> VisionBackbone:
     """Build a registered backbone.
 
@@ -1063,7 +1063,7 @@ def build_backbone(
     preprocess = make_preprocess(spec, size, clip_norm=clip_norm)
     backbone = VisionBackbone(spec, spec.builder(size), preprocess, frozen=frozen)
     if file is not None:
-        backbone.load_weights(file, trust_pickle=trust_pickle)
+        backbone.load_weights(file)
     return backbone
 
 

@@ -45,6 +45,7 @@ strict: any missing / unexpected key or wrong shape raises ``ValueError`` naming
 from __future__ import annotations
 
 from ..atomic import atomic_torch_save
+from ..safe_load import safe_torch_load
 
 import json
 import math
@@ -1115,12 +1116,9 @@ def _resolve_weight_files(
     return path, json_path
 
 
-def _torch_load(path: Path, map_location: Any, trust_pickle: bool) -> Any:
-    try:
-        return torch.load(path, map_location=map_location, weights_only=not trust_pickle)
-    except Exception as err:  # noqa: BLE001 -- re-raised with the file name
-        hint = "" if trust_pickle else " (if you trust the file and it holds pickled objects, use trust_pickle=True)"
-        raise ValueError(f"could not read checkpoint {path}: {err}{hint}") from err
+def _torch_load(path: Path, map_location: Any) -> Any:
+    """Weights-only loading (``safe_load``): pickled code or objects are refused, nothing runs."""
+    return safe_torch_load(path, map_location, what="checkpoint")
 
 
 def _extract_state_dict(payload: Any, path: Path) -> dict[str, torch.Tensor]:
@@ -1238,7 +1236,6 @@ def load_mae(
     map_location: Any = "cpu",
     freeze: bool = False,
     weights_dir: str | os.PathLike | None = None,
-    trust_pickle: bool = False,
     return_payload: bool = False,
 ) -> _MAEBase | tuple[_MAEBase, dict[str, Any]]:
     """Load an MAE from our checkpoint or from the original VTDexManip files.
@@ -1257,7 +1254,7 @@ def load_mae(
     """
     wdir = Path(weights_dir).expanduser() if weights_dir is not None else DEFAULT_WEIGHTS_DIR.expanduser()
     ckpt_path, json_path = _resolve_weight_files(source, config_path, wdir)
-    payload = _torch_load(ckpt_path, map_location, trust_pickle)
+    payload = _torch_load(ckpt_path, map_location)
 
     ours = isinstance(payload, Mapping) and isinstance(payload.get("config"), Mapping) and "kind" in payload["config"]
     if ours:

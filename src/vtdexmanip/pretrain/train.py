@@ -40,6 +40,7 @@ losses are per-sample: for ``"sum"`` models they are divided by the micro-batch 
 from __future__ import annotations
 
 from ..atomic import atomic_path, atomic_write_text
+from ..safe_load import safe_torch_load
 
 import json
 import math
@@ -720,10 +721,7 @@ def _pretrain(locals_: dict[str, Any], resume_dir, dist: _Dist, device: torch.de
     src_run = None
     if resume_dir is not None:
         ckpt_path = _resolve_resume(resume_dir)
-        try:
-            ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        except Exception as err:  # noqa: BLE001 -- re-raised with the file name
-            raise ValueError(f"could not read checkpoint {ckpt_path}: {err}") from err
+        ckpt = safe_torch_load(ckpt_path, "cpu", what="checkpoint")  # refuses pickled code, names the file
         if not isinstance(ckpt, dict) or ckpt.get("train_format") != TRAIN_FORMAT:
             raise ValueError(f"{ckpt_path} is not a vtdexmanip pretraining checkpoint (no training state)")
         src_run = ckpt_path.parent.parent if ckpt_path.parent.name == "checkpoints" else ckpt_path.parent

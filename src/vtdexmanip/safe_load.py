@@ -18,6 +18,7 @@ import os
 import pickle
 import pickletools
 import re
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -154,7 +155,8 @@ def safe_torch_load(path: str | os.PathLike, map_location: Any = "cpu", *, what:
     """
     path = Path(path)
     try:
-        with torch.serialization.safe_globals(allowed_globals()):
+        with torch.serialization.safe_globals(allowed_globals()), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")  # refused or read all the same
             return torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
         raise

@@ -14,7 +14,8 @@ def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: i
              seed: int = 12345, checkpoint: str | None = None, tactile: dict | None = None) -> dict:
     """Roll out the mean action until `episodes` episodes per object have finished.
 
-    Success is the latched success of each finished episode. `tactile` overrides the run's
+    Success is the latched success of each finished episode. `checkpoint` (a file, e.g.
+    ``RUN/checkpoints/model_<it>.pt``) replaces the run's ``latest.pt``. `tactile` overrides the run's
     tactile options at evaluation (noise, hysteresis, threshold, masking a modality). Returns
     and writes ``RUN_DIR/eval.json`` (or ``eval_<tag>.json`` when options are overridden):
     success rate per object and per split.
@@ -23,14 +24,20 @@ def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: i
         raise ValueError(f"split must be seen, unseen or both, got {split!r}")
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
+    if num_envs is not None and num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     cfg = run_config_from_dir(run_dir)
     state = load_checkpoint(checkpoint or run_dir)
+    if state["task"] != cfg.task or state["method"] != cfg.method:
+        raise ValueError(f"checkpoint {checkpoint} is for task {state['task']!r} / method {state['method']!r}, "
+                         f"but the run {run_dir} is {cfg.task!r} / {cfg.method!r}")
     trainer = Trainer(cfg, quiet=True)  # builds the same policy architecture
     trainer.alg.load(state["alg"], None, strict=True)
     policy = trainer.alg.get_policy()
     policy.eval()
     splits = ["seen", "unseen"] if split == "both" else [split]
     result = {"run": run_dir, "task": cfg.task, "method": cfg.method, "iteration": int(state["iteration"]),
+              "checkpoint": checkpoint or os.path.join(run_dir, "checkpoints", "latest.pt"),
               "episodes_per_object": episodes, "seed": seed, "tactile": tactile or cfg.tactile, "splits": {}}
     for sp in splits:
         names = trainer.env.task.object_names(sp)

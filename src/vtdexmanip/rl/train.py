@@ -4,6 +4,13 @@ A run lives in ``runs/<task>/<method>/seed<k>/``: ``config.json`` (everything ne
 rerun), TensorBoard events, ``history.jsonl`` (one summary line per iteration),
 ``checkpoints/model_<it>.pt`` and ``checkpoints/latest.pt`` (written to a temporary file
 and renamed, so a crash never leaves a half-written checkpoint), and later ``eval.json``.
+
+``latest.pt`` is also rewritten at least every ``RunConfig.checkpoint_minutes`` of wall time and
+when SIGINT / SIGTERM arrives (the current iteration is finished first), so a killed run loses at
+most those minutes. Checkpoints hold tensors and plain Python values only and are read with
+``weights_only`` (``vtdexmanip.safe_load``): a file with pickled code in it is refused.
+An existing run folder is never overwritten: :func:`train` refuses it unless resuming, or moves it
+aside with ``overwrite=True``.
 """
 
 from __future__ import annotations
@@ -11,6 +18,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import signal
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,6 +31,7 @@ import torch
 from ..atomic import atomic_torch_save, atomic_write_bytes
 from ..atomic import atomic_write_json as _atomic_write_json
 from ..models.methods import get_method
+from ..safe_load import from_plain, safe_torch_load, to_plain
 from ..tactile import TactileConfig
 from ..tasks.base import EnvConfig, VTDexEnv
 from ..tasks.registry import make_task
@@ -71,6 +82,8 @@ class RunConfig:
     out: str | None = None
     max_minutes: float | None = None
     """Stop (with a checkpoint) once this much wall time has passed; resume continues."""
+    checkpoint_minutes: float | None = 2.0
+    """Rewrite checkpoints/latest.pt at least this often (wall time; None or 0: only every save_interval)."""
     privileged: bool = True
     """For tasks whose original actor saw privileged state (hand-over): keep feeding it."""
     objects: tuple[str, ...] | None = None
@@ -230,6 +243,11 @@ class Trainer:
         self.iteration = 0
         self.quiet = quiet
         self.history_path = os.path.join(self.run_dir, "history.jsonl")
+        self.saved_iteration: int | None = None  # the iteration of the last checkpoint written or loaded
+        self._saved_at = time.time()
+        self.interrupted: str | None = None  # "SIGINT" / "SIGTERM" when a signal stopped train()
+        self._stop: str | None = None
+        self._phase = "idle"
 
     # -- persistence ---------------------------------------------------------------------------------------
     def config_dict(self) -> dict:
@@ -238,16 +256,25 @@ class Trainer:
                 "env": {"timestep": self.env.cfg.timestep, "substeps": self.env.cfg.substeps,
                         "objects": [o.name for o in self.env.objects]}}
 
-    def save(self) -> str:
+    def save(self, keep: bool = True) -> str:
+        """Write ``checkpoints/latest.pt`` and, with ``keep``, ``checkpoints/model_<it>.pt``; returns the path.
+
+        The simulator's numpy state is stored as tensors (``safe_load.to_plain``), so the file loads
+        with ``weights_only`` and no allow-list.
+        """
         state = {
             "format": "vtdexmanip-ppo-1", "task": self.config.task, "method": self.config.method,
             "iteration": self.iteration, "alg": self.alg.save(), "torch_rng": torch.get_rng_state(),
-            "env_state": self.env.get_state(), "finished": {k: list(v) for k, v in self.vec.finished.items()},
+            "env_state": to_plain(self.env.get_state()),
+            "finished": {k: [float(x) for x in v] for k, v in self.vec.finished.items()},
             "hidden_dims": list(self.preset.hidden_dims),
         }
-        path = os.path.join(self.ckpt_dir, f"model_{self.iteration}.pt")
-        atomic_torch_save(state, path)
-        atomic_torch_save(state, os.path.join(self.ckpt_dir, "latest.pt"))
+        latest = os.path.join(self.ckpt_dir, "latest.pt")
+        path = os.path.join(self.ckpt_dir, f"model_{self.iteration}.pt") if keep else latest
+        if keep:
+            atomic_torch_save(state, path)
+        atomic_torch_save(state, latest)
+        self.saved_iteration, self._saved_at = self.iteration, time.time()
         return path
 
     def load(self, path: str) -> None:
@@ -267,53 +294,91 @@ class Trainer:
         for key, values in state["finished"].items():
             self.vec.finished[key].clear()
             self.vec.finished[key].extend(values)
-        # history beyond the checkpoint belongs to a run that did not get saved
-        if os.path.exists(self.history_path):
-            with open(self.history_path) as fh:
-                rows = [json.loads(line) for line in fh if line.strip()]
-            kept = [r for r in rows if r["iteration"] <= self.iteration]
-            atomic_write_bytes(self.history_path, "".join(json.dumps(r) + "\n" for r in kept).encode())
+        self.saved_iteration = self.iteration
+        self.trim_history()
+
+    def trim_history(self) -> None:
+        """Drop history rows beyond the current iteration: they belong to a run that did not get saved
+        (a half-written last line of a killed run goes too)."""
+        if not os.path.exists(self.history_path):
+            return
+        kept = []
+        with open(self.history_path) as fh:
+            for line in fh:
+                try:
+                    row = json.loads(line)
+                except ValueError:
+                    continue
+                if row["iteration"] <= self.iteration:
+                    kept.append(row)
+        atomic_write_bytes(self.history_path, "".join(json.dumps(r) + "\n" for r in kept).encode())
 
     # -- the loop ------------------------------------------------------------------------------------------------
     def train(self, iterations: int | None = None) -> list[dict]:
+        """Run PPO iterations up to ``iterations`` in total (default: the preset's); returns their rows.
+
+        Checkpoints: every ``save_interval`` iterations and at the end (``model_<it>.pt`` + ``latest.pt``),
+        at least every ``checkpoint_minutes`` and on SIGINT / SIGTERM (``latest.pt``). A signal lets the
+        current iteration finish, saves and returns with ``self.interrupted`` set; a second SIGINT during
+        collection stops at once (``KeyboardInterrupt``) after saving the policy of the last finished
+        iteration. Progress: a rich bar on a terminal, else one plain line every ``LOG_EVERY`` iterations
+        or ``LOG_SECONDS`` (nothing with ``quiet``).
+        """
         from torch.utils.tensorboard import SummaryWriter
 
         total = self.preset.iterations if iterations is None else iterations
+        if total < 0:
+            raise ValueError(f"iterations must be >= 0, got {total}")
         atomic_write_json(os.path.join(self.run_dir, "config.json"), self.config_dict())
         writer = SummaryWriter(self.run_dir)
         rows = []
-        progress = _progress(self.quiet)
+        plain = not self.quiet and not sys.stdout.isatty()
+        progress = None if plain else _progress(self.quiet)
         task_id = progress.add_task(f"{self.config.task}/{self.config.method}", total=total,
                                     completed=self.iteration) if progress else None
+        log = _PlainLog(self, total) if plain else None
         obs = self.vec.get_observations()
         self.alg.train_mode()
         steps_per_it = self.preset.num_steps_per_env * self.env.num_envs
-        started = time.time()
+        started = self._saved_at = time.time()
+        self.interrupted = self._stop = None
+        previous_handlers = self._install_signal_handlers()
         try:
             if progress:
                 progress.start()
-            while self.iteration < total:
+            while self.iteration < total and self._stop is None:
                 t0 = time.time()
                 sums: dict[str, float] = {}
                 ep_success, ep_progress, ep_return = [], [], []
-                with torch.inference_mode():
-                    for _ in range(self.preset.num_steps_per_env):
-                        actions = self.alg.act(obs)
-                        obs, rewards, dones, extras = self.vec.step(actions)
-                        self.alg.process_env_step(obs, rewards, dones, extras)
-                        for k, v in extras["log"].items():
-                            if k.startswith("/reward_terms/"):
-                                sums[k] = sums.get(k, 0.0) + v
-                        ep = self.env_last_episode()
-                        if ep is not None:
-                            ep_success += ep["success"].tolist()
-                            ep_progress += ep["progress_max"].tolist()
-                            ep_return += ep["return"].tolist()
-                    t_collect = time.time() - t0
-                    self.alg.compute_returns(obs)
+                self._phase = "collect"
+                try:
+                    with torch.inference_mode():
+                        for _ in range(self.preset.num_steps_per_env):
+                            actions = self.alg.act(obs)
+                            obs, rewards, dones, extras = self.vec.step(actions)
+                            self.alg.process_env_step(obs, rewards, dones, extras)
+                            for k, v in extras["log"].items():
+                                if k.startswith("/reward_terms/"):
+                                    sums[k] = sums.get(k, 0.0) + v
+                            ep = self.env_last_episode()
+                            if ep is not None:
+                                ep_success += ep["success"].tolist()
+                                ep_progress += ep["progress_max"].tolist()
+                                ep_return += ep["return"].tolist()
+                        t_collect = time.time() - t0
+                        self.alg.compute_returns(obs)
+                except KeyboardInterrupt:
+                    # the policy and optimizer are those of the last finished iteration; the env is a few
+                    # steps further (a valid state to continue from, not a bit-identical resume point)
+                    self.interrupted = self._stop or "SIGINT"
+                    if self.iteration > (self.saved_iteration or 0):
+                        self.save(keep=False)
+                    raise
+                self._phase = "learn"
                 t1 = time.time()
                 losses, _stats = self.alg.update()  # rsl-rl-lib 6.x: (losses, statistics)
                 t_learn = time.time() - t1
+                self._phase = "log"
                 self.iteration += 1
                 fin = self.vec.finished
                 row = {
@@ -335,20 +400,59 @@ class Trainer:
                         writer.add_scalar(_tb_name(key), value, self.iteration)
                 with open(self.history_path, "a") as fh:
                     fh.write(json.dumps(row) + "\n")
+                now = time.time()
                 out_of_time = (self.config.max_minutes is not None
-                               and time.time() - started > 60.0 * self.config.max_minutes)
+                               and now - started > 60.0 * self.config.max_minutes)
+                minutes = self.config.checkpoint_minutes
+                overdue = bool(minutes) and now - self._saved_at >= 60.0 * minutes
                 if self.iteration % self.preset.save_interval == 0 or self.iteration == total or out_of_time:
                     self.save()
+                elif overdue or self._stop is not None:
+                    self.save(keep=False)
                 if progress:
                     progress.update(task_id, completed=self.iteration,
                                     description=_describe(self.config, row))
+                if log:
+                    log.row(row, last=self.iteration == total or out_of_time or self._stop is not None)
                 if out_of_time:
                     break
+            if self._stop is not None:
+                self.interrupted = self._stop
+                if self.iteration > (self.saved_iteration or 0):
+                    self.save(keep=False)
         finally:
+            self._phase = "idle"
+            self._restore_signal_handlers(previous_handlers)
             if progress:
                 progress.stop()
             writer.close()
         return rows
+
+    # -- signals -------------------------------------------------------------------------------------------------
+    def _install_signal_handlers(self) -> dict | None:
+        """SIGINT / SIGTERM: finish the iteration, save, stop (only possible in the main thread)."""
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        previous = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                previous[sig] = signal.signal(sig, self._on_signal)
+            except (ValueError, OSError):  # not settable here (e.g. an embedding interpreter)
+                continue
+        return previous
+
+    def _restore_signal_handlers(self, previous: dict | None) -> None:
+        for sig, handler in (previous or {}).items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+    def _on_signal(self, signum, _frame) -> None:
+        name = signal.Signals(signum).name
+        if self._stop is None:
+            self._stop = name
+            print(f"vtdex train: {name}: finishing iteration {self.iteration + 1}, then saving a checkpoint and "
+                  "stopping (Ctrl-C again stops during collection at once)", file=sys.stderr, flush=True)
+        elif signum == signal.SIGINT and self._phase == "collect":
+            raise KeyboardInterrupt
 
     def env_last_episode(self):
         return self.env._last_episode
@@ -383,19 +487,65 @@ def _progress(quiet: bool):
                     TimeRemainingColumn())
 
 
+LOG_EVERY = 10
+"""Without a terminal, print a summary line at least every this many iterations ..."""
+LOG_SECONDS = 30.0
+"""... or this many seconds, whichever comes first."""
+
+
+class _PlainLog:
+    """One flushed plain line per ``LOG_EVERY`` iterations or ``LOG_SECONDS`` (for log files and pipes)."""
+
+    def __init__(self, trainer: "Trainer", total: int):
+        self.trainer, self.total = trainer, total
+        self.t = time.time()
+        self.it = trainer.iteration
+        self.first = True
+
+    def row(self, row: dict, last: bool = False) -> None:
+        now = time.time()
+        it = row["iteration"]
+        if not (self.first or last or it - self.it >= LOG_EVERY or now - self.t >= LOG_SECONDS):
+            return
+        steps = (it - self.it) * self.trainer.preset.num_steps_per_env * self.trainer.env.num_envs
+        rate = steps / max(now - self.t, 1e-9)
+        fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+        cfg = self.trainer.config
+        print(f"{cfg.task}/{cfg.method} iteration {it}/{self.total} | env steps {row['env_steps']} | "
+              f"mean reward {row['mean_reward']:.4f} | success {fmt(row['success_rate'])} | "
+              f"max progress {fmt(row['mean_progress_max'])} | {rate:.0f} steps/s", flush=True)
+        self.t, self.it, self.first = now, it, False
+
+
+def _checkpoint_hint(path: str) -> str:
+    """How to fall back to an earlier checkpoint of the run that ``path`` belongs to."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.basename(folder) != "checkpoints":
+        return "; it may be truncated — evaluate an earlier one with `vtdex eval RUN --checkpoint " \
+               "RUN/checkpoints/model_<it>.pt`"
+    run = os.path.dirname(os.path.dirname(path)) or "."
+    kept = sorted((f for f in os.listdir(folder) if f.startswith("model_") and f.endswith(".pt")),
+                  key=lambda f: int(f[6:-3]) if f[6:-3].isdigit() else -1)
+    there = f" (there: {', '.join(kept[-3:])})" if kept else ""
+    return (f"; it may be truncated — evaluate an earlier one with `vtdex eval {run} --checkpoint "
+            f"{os.path.join(run, 'checkpoints', 'model_<it>.pt')}`{there}")
+
+
 def load_checkpoint(path: str) -> dict:
+    """Read a PPO checkpoint (a file, or a run folder: its ``checkpoints/latest.pt``) without running code.
+
+    Raises ``FileNotFoundError`` when there is none, ``ValueError`` when it is unreadable (truncated),
+    holds pickled code or objects (refused as unsafe, nothing of it runs) or is no PPO checkpoint.
+    """
     if os.path.isdir(path):
         path = os.path.join(path, "checkpoints", "latest.pt") if os.path.isdir(os.path.join(path, "checkpoints")) \
             else os.path.join(path, "latest.pt")
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint at {path}; train first with `vtdex train ... --out DIR`")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:
-        raise ValueError(f"checkpoint {path} is unreadable ({type(err).__name__}: {err}); it may be truncated — "
-                         "use an earlier checkpoints/model_<it>.pt") from err
+    state = safe_torch_load(path, "cpu", what="checkpoint", hint=_checkpoint_hint(path))
     if not isinstance(state, dict) or state.get("format") != "vtdexmanip-ppo-1":
         raise ValueError(f"{path} is not a vtdexmanip PPO checkpoint (missing format tag 'vtdexmanip-ppo-1')")
+    state["env_state"] = from_plain(state.get("env_state"))  # numpy arrays were stored as tensors
     return state
 
 
@@ -410,15 +560,88 @@ def run_config_from_dir(run_dir: str) -> RunConfig:
     return cfg
 
 
-def train(config: RunConfig, resume: str | None = None, quiet: bool = False) -> Trainer:
+def _run_contents(run_dir: str) -> list[str]:
+    """What makes ``run_dir`` a run folder that must not be overwritten (empty: it is not one)."""
+    found = [name for name in ("config.json", "history.jsonl") if os.path.isfile(os.path.join(run_dir, name))]
+    ckpt = os.path.join(run_dir, "checkpoints")
+    if os.path.isdir(ckpt) and any(f.endswith(".pt") for f in os.listdir(ckpt)):
+        found.append("checkpoints")
+    return found
+
+
+def _claim_run_dir(run_dir: str, overwrite: bool) -> str | None:
+    """Refuse an existing run folder, or with ``overwrite`` move it to ``<run_dir>.old-<timestamp>``."""
+    found = _run_contents(run_dir)
+    if not found:
+        return None
+    if not overwrite:
+        raise ValueError(f"{run_dir} already holds a run ({', '.join(found)}); continue it with "
+                         f"`vtdex train --resume {run_dir}`, start over with --overwrite (the old folder is kept "
+                         f"as {run_dir.rstrip(os.sep)}.old-<timestamp>) or choose another --out")
+    base = f"{run_dir.rstrip(os.sep)}.old-{time.strftime('%Y%m%d-%H%M%S')}"
+    dest, k = base, 1
+    while os.path.exists(dest):
+        dest, k = f"{base}-{k}", k + 1
+    os.rename(run_dir, dest)
+    print(f"vtdex train: moved the previous run {run_dir} to {dest}", file=sys.stderr, flush=True)
+    return dest
+
+
+RESUME_CHECKED = ("task", "method", "seed", "preset", "num_envs", "out")
+"""Options that identify a run: given explicitly with ``resume`` they must agree with the saved config."""
+
+
+def _check_resume_args(resume: str, saved: RunConfig, explicit: dict) -> None:
+    conflicts = []
+    for key, value in explicit.items():
+        if key not in RESUME_CHECKED or value is None:
+            continue
+        if key == "out":
+            if os.path.abspath(value) != os.path.abspath(resume):
+                conflicts.append(f"--out {value} is not the resumed run folder {resume} (a resumed run stays "
+                                 "in its folder)")
+            continue
+        have = saved.resolved_preset().num_envs if key == "num_envs" else getattr(saved, key)
+        if value != have:
+            conflicts.append(f"--{key.replace('_', '-')} {value} contradicts the run's {key} {have!r}")
+    if conflicts:
+        raise ValueError(f"cannot resume {resume} (see its config.json): " + "; ".join(conflicts)
+                         + ". Leave these options out when resuming, or start a new run with another --out")
+
+
+def train(config: RunConfig, resume: str | None = None, quiet: bool = False, *, overwrite: bool = False,
+          explicit: dict | None = None) -> Trainer:
+    """Train a new run, or continue the one in ``resume``.
+
+    A new run refuses a folder that already holds one unless ``overwrite`` (the old folder is moved
+    to ``<dir>.old-<timestamp>``). When resuming, ``explicit`` holds the options the user gave (see
+    ``RESUME_CHECKED``); one that contradicts the saved run is an error. A run folder without a
+    checkpoint yet (killed before its first one) starts again at iteration 0.
+    """
+    if resume and overwrite:
+        raise ValueError("--overwrite starts a new run, --resume continues one: give only one of them")
     if resume:
         saved = run_config_from_dir(resume)
+        _check_resume_args(resume, saved, dict(explicit or {}))
         if config.iterations is not None:
             saved.iterations = config.iterations
         saved.max_minutes = config.max_minutes
+        saved.checkpoint_minutes = config.checkpoint_minutes
         config = saved
+    else:
+        get_method(config.method)  # an unknown method or task fails before any folder is touched
+        from ..tasks.registry import get_task_class
+
+        get_task_class(config.task)
+        _claim_run_dir(config.run_dir(), overwrite)
     trainer = Trainer(config, quiet=quiet)
     if resume:
-        trainer.load(resume)
+        ckpt_dir = os.path.join(resume, "checkpoints")
+        if os.path.isdir(ckpt_dir) and any(f.endswith(".pt") for f in os.listdir(ckpt_dir)):
+            trainer.load(resume)
+        else:
+            print(f"vtdex train: note: {resume} has no checkpoint yet (the run stopped before its first one); "
+                  "starting it again at iteration 0", file=sys.stderr, flush=True)
+            trainer.trim_history()
     trainer.train()
     return trainer

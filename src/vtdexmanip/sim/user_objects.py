@@ -1,18 +1,30 @@
-"""User-supplied objects: a triangle mesh (.obj / .stl) or an MJCF fragment (.xml) as a task's object.
+"""User-supplied objects: a triangle mesh (.obj / .stl), an MJCF fragment (.xml) or a URDF (.urdf) as a
+task's object.
 
 `load_user_object` reads and checks the file once and returns a `UserObject`; the task then
 calls `UserObject.add_geoms(body, prefix)` to put the object's geoms on its (free) object body.
 
 Checks (each failure is a `ValueError` that names the file and says how to fix it):
 
-* the file exists and has a supported extension (.obj, .stl ASCII or binary, .xml);
+* the file exists and has a supported extension (.obj, .stl ASCII or binary, .xml, .urdf);
 * a mesh has faces, finite vertices, and is closed and manifold: after welding coincident
   vertices every edge belongs to exactly two triangles (MuJoCo collides a mesh as its convex
   hull, but its mass and inertia come from the enclosed volume, which needs a closed surface);
 * an MJCF fragment compiles on its own, has at least one geom and no joints (it must be one
-  rigid object);
+  rigid object); a URDF (read by `sim/urdf.py`, not MuJoCo's importer) has only fixed joints, and its
+  links are merged into one rigid object;
 * the object's largest extent after scaling lies in [5 mm, 0.5 m]; outside that range the file's
   units are almost certainly not metres, and the message suggests a scale factor.
+
+Scale. `load_user_object("apple.obj@0.01")` (and `--object apple.obj@0.01` on the command line)
+multiplies every length of the file by 0.01: a mesh's vertices, a fragment's positions and sizes, a
+URDF's origins, primitive sizes and mesh vertices (after the URDF's own mesh `scale`). An explicit
+`scale=` multiplies with the suffix. Explicit masses of fragments and URDFs scale with scale^3.
+
+Run records. `object_files(spec)` lists the files an object is read from (the file and the meshes
+it refers to), `resolve_object_specs` turns relative paths into absolute ones and
+`file_hashes` / `check_file_hashes` record and check their sha256, so that a run can be resumed or
+evaluated from anywhere and notices a changed file.
 
 The mesh readers are small numpy parsers (no extra dependency). Mesh vertices are re-centred on
 their bounding-box centre, so the object's body origin is the middle of its bounding box;
@@ -36,6 +48,8 @@ import numpy as np
 
 MESH_EXTENSIONS = (".obj", ".stl")
 MJCF_EXTENSIONS = (".xml",)
+URDF_EXTENSIONS = (".urdf",)
+USER_EXTENSIONS = MESH_EXTENSIONS + MJCF_EXTENSIONS + URDF_EXTENSIONS
 MIN_EXTENT = 0.005  # m
 MAX_EXTENT = 0.5  # m
 DEFAULT_DENSITY = 500.0  # kg/m^3, a typical household object (plastic shells, wood, food)
@@ -49,7 +63,7 @@ class UserObject:
 
     name: str
     path: str
-    kind: str  # "mesh" or "mjcf"
+    kind: str  # "mesh", "mjcf" or "urdf"
     scale: float
     mass: float
     rgba: tuple[float, float, float, float] | None
@@ -94,24 +108,139 @@ class UserObject:
                 for geom in geoms:
                     geom.rgba = list(self.rgba)
         for geom in geoms:
+            visual_only = geom.contype == 0 and geom.conaffinity == 0
             for key, value in geom_kwargs.items():
+                if visual_only and key in ("contype", "conaffinity"):
+                    continue  # a geom the file made visual-only stays visual-only
                 setattr(geom, key, value)
         names = [geom.name for geom in geoms]
         body.attach_frame(frame, name_prefix, "")
         return [name_prefix + n for n in names]
 
 
+# -- object specs: PATH[@SCALE] -----------------------------------------------------------------------
+def split_object_spec(spec: str) -> tuple[str, float | None]:
+    """'apple.obj@0.01' -> ('apple.obj', 0.01); 'apple.obj' -> ('apple.obj', None).
+
+    A path that itself contains '@' works as long as the part after the last '@' is not a number."""
+    spec = str(spec)
+    head, sep, tail = spec.rpartition("@")
+    if sep and head:
+        try:
+            value = float(tail)
+        except ValueError:
+            if not os.path.isfile(os.path.expanduser(spec)) and os.path.isfile(os.path.expanduser(head)):
+                raise ValueError(f"user object {spec}: the scale after '@' must be a number, got {tail!r} "
+                                 "(e.g. apple.obj@0.01)") from None
+            return spec, None
+        return head, value
+    return spec, None
+
+
+def is_user_object_spec(name: str) -> bool:
+    """Whether an object name is a user file (PATH or PATH@SCALE with a supported extension)."""
+    return split_object_spec(name)[0].lower().endswith(USER_EXTENSIONS)
+
+
+def with_scale(spec: str, scale: float) -> str:
+    """`spec` with `@scale` appended unless it is a built-in name or already has a scale."""
+    if not is_user_object_spec(spec) or split_object_spec(spec)[1] is not None:
+        return spec
+    return f"{spec}@{scale:g}"
+
+
+def resolve_object_specs(objects) -> tuple[str, ...] | None:
+    """User paths made absolute (their @SCALE kept); built-in object names unchanged."""
+    if not objects:
+        return None if objects is None else tuple(objects)
+    out = []
+    for spec in objects:
+        if is_user_object_spec(spec):
+            path, scale = split_object_spec(spec)
+            path = os.path.abspath(os.path.expanduser(path))
+            spec = path if scale is None else f"{path}@{scale:g}"
+        out.append(spec)
+    return tuple(out)
+
+
+def object_files(spec: str) -> list[str]:
+    """Absolute paths of the files a user object is read from: the file itself, then the mesh (and
+    texture) files an MJCF fragment or URDF refers to. Built-in names give []."""
+    if not is_user_object_spec(spec):
+        return []
+    path = os.path.abspath(os.path.expanduser(split_object_spec(spec)[0]))
+    files = [path]
+    if not os.path.isfile(path):
+        return files
+    ext = os.path.splitext(path)[1].lower()
+    if ext in URDF_EXTENSIONS:
+        from .urdf import read_urdf
+
+        files += read_urdf(path).mesh_files
+    elif ext in MJCF_EXTENSIONS:
+        try:
+            spec_ = mujoco.MjSpec.from_file(path)
+        except Exception:  # reported properly when the object is loaded
+            return files
+        base = os.path.dirname(path)
+        for items, attr in ((spec_.meshes, "meshdir"), (spec_.textures, "texturedir")):
+            folder = getattr(spec_, attr) or ""
+            for item in items:
+                if item.file:
+                    f = item.file if os.path.isabs(item.file) else os.path.normpath(os.path.join(base, folder, item.file))
+                    files.append(f)
+    return list(dict.fromkeys(files))
+
+
+def sha256_file(path: str) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def file_hashes(objects) -> dict[str, str]:
+    """{absolute file: sha256} of every file of the user objects in `objects` (built-in names are skipped)."""
+    out = {}
+    for spec in objects or ():
+        for f in object_files(spec):
+            if f not in out:
+                if not os.path.isfile(f):
+                    raise ValueError(f"user object {split_object_spec(spec)[0]}: file {f} not found")
+                out[f] = sha256_file(f)
+    return out
+
+
+def check_file_hashes(recorded: dict[str, str] | None, context: str) -> None:
+    """Raise a ValueError naming every recorded file that is missing or whose sha256 changed."""
+    problems = []
+    for f, digest in (recorded or {}).items():
+        if not os.path.isfile(f):
+            problems.append(f"{f} is missing")
+        elif sha256_file(f) != digest:
+            problems.append(f"{f} changed since training (sha256 {digest[:12]}... recorded)")
+    if problems:
+        raise ValueError(f"{context}: the run's user object files differ from training: {'; '.join(problems)}; "
+                         "restore the files, or name the objects to use with --object (eval / view)")
+
+
 # -- loading ---------------------------------------------------------------------------------------
-def load_user_object(path: str, scale: float = 1.0, mass: float | None = None,
+def load_user_object(path: str, scale: float | None = None, mass: float | None = None,
                      rgba: tuple[float, float, float, float] | None = None) -> UserObject:
-    """Read and check a user object file; see the module docstring for the checks."""
+    """Read and check a user object file (PATH or PATH@SCALE); see the module docstring for the checks."""
+    path, spec_scale = split_object_spec(path)
+    scale = (1.0 if scale is None else scale) * (1.0 if spec_scale is None else spec_scale)
     path = os.path.abspath(os.path.expanduser(str(path)))
     if not os.path.isfile(path):
-        raise ValueError(f"user object {path}: file not found; pass the path of an existing .obj, .stl or .xml file")
+        raise ValueError(f"user object {path}: file not found; pass the path of an existing .obj, .stl, .xml "
+                         "or .urdf file")
     ext = os.path.splitext(path)[1].lower()
-    if ext not in MESH_EXTENSIONS + MJCF_EXTENSIONS:
+    if ext not in USER_EXTENSIONS:
         raise ValueError(f"user object {path}: unsupported file type {ext or '(none)'!r}; export it as a "
-                         "triangle mesh (.obj or .stl) or write an MJCF fragment (.xml)")
+                         "triangle mesh (.obj or .stl), or write an MJCF fragment (.xml) or a URDF (.urdf)")
     if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
         raise ValueError(f"user object {path}: scale must be a positive number, got {scale!r}")
     if mass is not None and not (math.isfinite(mass) and mass > 0):
@@ -161,6 +290,7 @@ def _load_mesh(path, name, scale, mass, rgba) -> UserObject:
 
 def _load_fragment(path, name, scale, mass, rgba) -> UserObject:
     spec, geoms = _fragment_spec(path, scale)
+    kind = "urdf" if path.lower().endswith(URDF_EXTENSIONS) else "mjcf"
     model = _rigid_model(path, spec.copy())
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
@@ -174,7 +304,7 @@ def _load_fragment(path, name, scale, mass, rgba) -> UserObject:
         mass = own_mass
     center = 0.5 * (lo + hi)
     half = 0.5 * (hi - lo)
-    return UserObject(name=name, path=path, kind="mjcf", scale=scale, mass=float(mass), rgba=rgba,
+    return UserObject(name=name, path=path, kind=kind, scale=scale, mass=float(mass), rgba=rgba,
                       bounds=(_floats(-half), _floats(half)), center=_floats(center))
 
 
@@ -295,7 +425,8 @@ def _check_size(path: str, extent: np.ndarray, scale: float) -> None:
     raise ValueError(
         f"user object {path}: its largest extent is {_length(largest)} after scale {scale:g}, outside the "
         f"allowed {MIN_EXTENT * 1000:g} mm - {MAX_EXTENT:g} m (the file's units are probably not metres); "
-        f"load it with a scale (--scale / scale=) of {suggest:g}, which makes it {_length(largest * suggest / scale)}")
+        f"load it with a scale of {suggest:g}, which makes it {_length(largest * suggest / scale)}: "
+        f"--object {path}@{suggest:g} (or `vtdex train --object-scale {suggest:g}`, or scale= in Python)")
 
 
 def _length(x: float) -> str:
@@ -303,8 +434,18 @@ def _length(x: float) -> str:
 
 
 # -- MJCF fragments ------------------------------------------------------------------------------------
-def _fragment_spec(path: str, scale: float) -> tuple[mujoco.MjSpec, list]:
-    """The fragment as a spec, scaled, with absolute asset paths and named geoms."""
+def _fragment_spec(path: str, scale: float, allow_joints: bool = False) -> tuple[mujoco.MjSpec, list]:
+    """The fragment (or rigid URDF) as a spec, scaled, with absolute asset paths and named geoms.
+
+    allow_joints: keep the fragment's joints (and scale their positions); used for bottles."""
+    if path.lower().endswith(URDF_EXTENSIONS):
+        from .urdf import urdf_to_spec
+
+        spec, _, _ = urdf_to_spec(path, scale, articulated=allow_joints)
+        geoms = list(spec.geoms)
+        if not geoms:
+            raise ValueError(f"user object {path}: the URDF's links have no <visual> or <collision> geometry")
+        return spec, geoms
     try:
         spec = mujoco.MjSpec.from_file(path)
     except Exception as err:  # MuJoCo raises ValueError with the XML error
@@ -318,7 +459,7 @@ def _fragment_spec(path: str, scale: float) -> tuple[mujoco.MjSpec, list]:
                 item.file = os.path.normpath(os.path.join(base, folder, item.file))
     spec.meshdir = ""
     spec.texturedir = ""
-    if spec.joints:
+    if spec.joints and not allow_joints:
         joints = ", ".join(j.name or "?" for j in spec.joints)
         raise ValueError(f"user object {path}: the fragment has joints ({joints}); a user object must be one "
                          "rigid object: remove the joints (the task adds a free joint)")
@@ -338,6 +479,10 @@ def _fragment_spec(path: str, scale: float) -> tuple[mujoco.MjSpec, list]:
                     body.inertia = np.asarray(body.inertia) * scale ** 5
         for frame in spec.frames:
             frame.pos = np.asarray(frame.pos) * scale
+        for joint in spec.joints:
+            joint.pos = np.asarray(joint.pos) * scale
+            if joint.type == mujoco.mjtJoint.mjJNT_SLIDE:
+                joint.range = np.asarray(joint.range) * scale
         for geom in geoms:
             geom.pos = np.asarray(geom.pos) * scale
             if not np.isnan(geom.fromto[0]):
@@ -354,9 +499,9 @@ def _fragment_spec(path: str, scale: float) -> tuple[mujoco.MjSpec, list]:
     return spec, geoms
 
 
-def _gather_in_frame(spec: mujoco.MjSpec, pos) -> mujoco.MjsFrame:
-    """Put everything at the top of the fragment's worldbody into one new frame at `pos`."""
-    frame = spec.worldbody.add_frame(pos=list(pos))
+def _gather_in_frame(spec: mujoco.MjSpec, pos, quat=(1.0, 0.0, 0.0, 0.0)) -> mujoco.MjsFrame:
+    """Put everything at the top of the fragment's worldbody into one new frame at `pos`, `quat`."""
+    frame = spec.worldbody.add_frame(pos=list(pos), quat=list(quat))
     for item in list(spec.worldbody.geoms) + list(spec.worldbody.bodies) + list(spec.worldbody.frames):
         if item is frame or item.frame is not None:
             continue  # inside a fragment frame, which itself moves with `frame`
@@ -412,4 +557,6 @@ def _geom_bounds(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray
 
 
 __all__ = ["UserObject", "load_user_object", "read_obj", "read_stl", "weld", "edge_face_counts", "mesh_volume",
-           "DEFAULT_DENSITY", "MIN_EXTENT", "MAX_EXTENT"]
+           "split_object_spec", "is_user_object_spec", "with_scale", "resolve_object_specs", "object_files",
+           "file_hashes", "check_file_hashes", "sha256_file", "DEFAULT_DENSITY", "MIN_EXTENT", "MAX_EXTENT",
+           "USER_EXTENSIONS"]

@@ -126,7 +126,10 @@ def _check_same_layout(models, objects, task_name: str) -> None:
 
 
 def is_user_object_path(name: str) -> bool:
-    return name.lower().endswith((".obj", ".stl", ".xml"))
+    """A user file rather than a built-in name: PATH or PATH@SCALE ending in .obj, .stl, .xml or .urdf."""
+    from ..sim.user_objects import is_user_object_spec
+
+    return is_user_object_spec(name)
 
 
 class VTDexEnv(VectorEnv):
@@ -160,7 +163,7 @@ class VTDexEnv(VectorEnv):
             unknown = [n for n in cfg.objects if n not in by_name and not is_user_object_path(n)]
             if unknown:
                 raise ValueError(f"unknown {task.name} object(s) {unknown}; known: {sorted(by_name)} "
-                                 "or a path to an .obj / .stl mesh or an .xml MJCF fragment")
+                                 "or a path (PATH or PATH@SCALE) to an .obj / .stl mesh, an .xml MJCF fragment or a .urdf")
             objects = [by_name[n] if n in by_name else task.user_object(n) for n in cfg.objects]
         self.objects = objects
         self.object_index = np.arange(self.num_envs) % len(objects)

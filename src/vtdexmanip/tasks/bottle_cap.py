@@ -19,6 +19,7 @@ import numpy as np
 from ..sim import scene
 from ..sim.hand import PAD_NAMES, attach_hand, hand_names
 from ..sim.objects import Bottle, bottles
+from ..sim.user_bottles import UserBottle, load_user_bottle
 from .base import EnvConfig, Task, VTDexEnv
 
 
@@ -61,31 +62,39 @@ class BottleCapTask(Task):
     def objects(self, split: str) -> tuple[Bottle, ...]:
         return bottles(split)
 
+    def user_object(self, path: str) -> UserBottle:
+        """A user bottle: a URDF (bottle and cap links on a revolute joint) or an MJCF fragment (a body with
+        the cap as a child body on a hinge), PATH or PATH@SCALE; see `sim/user_bottles.py`."""
+        return load_user_bottle(path)
+
     # -- scene ------------------------------------------------------------------------------------
-    def build_spec(self, obj: Bottle, env_config: EnvConfig) -> mujoco.MjSpec:
+    def build_spec(self, obj: Bottle | UserBottle, env_config: EnvConfig) -> mujoco.MjSpec:
         cfg = self.config
         spec = scene.new_scene(env_config.timestep)
         scene.add_table(spec)
         top = scene.TABLE_HEIGHT
-        bottle = spec.worldbody.add_body(name="bottle", pos=[0, 0, top])
-        cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
-        bottle.add_geom(name="bottle_body", type=cyl, size=[obj.body_radius, obj.body_height / 2, 0],
-                        pos=[0, 0, obj.body_height / 2], rgba=list(obj.body_rgba))
-        shoulder_r = 0.5 * (obj.body_radius + obj.neck_radius)
-        bottle.add_geom(name="bottle_shoulder", type=cyl, size=[shoulder_r, obj.shoulder_height / 2, 0],
-                        pos=[0, 0, obj.body_height + obj.shoulder_height / 2], rgba=list(obj.body_rgba))
-        bottle.add_geom(name="bottle_neck", type=cyl, size=[obj.neck_radius, obj.neck_height / 2, 0],
-                        pos=[0, 0, obj.body_height + obj.shoulder_height + obj.neck_height / 2],
-                        rgba=list(obj.body_rgba))
-        cap = bottle.add_body(name="cap", pos=[0, 0, obj.cap_base])
-        cap.add_joint(name="cap_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], range=[0, 2 * math.pi],
-                      limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=cfg.cap_damping)
-        cap.add_geom(name="cap", type=cyl, size=[obj.cap_radius, obj.cap_height / 2, 0], pos=[0, 0, obj.cap_height / 2],
-                     rgba=list(obj.cap_rgba), mass=obj.cap_mass, condim=4, friction=[cfg.cap_friction, 0.02, 0.001])
-        # a visual stripe so a camera can see the cap turn
-        cap.add_geom(name="cap_mark", type=mujoco.mjtGeom.mjGEOM_BOX,
-                     size=[obj.cap_radius * 0.8, 0.0025, 0.0006], pos=[obj.cap_radius * 0.2, 0, obj.cap_height],
-                     rgba=[1, 1, 1, 1], contype=0, conaffinity=0, mass=0, density=0)
+        if isinstance(obj, UserBottle):  # the file's bottle, its cap on cap_hinge (sim/user_bottles.py)
+            obj.add_to(spec, top, cfg.cap_damping, cfg.cap_friction)
+        else:
+            bottle = spec.worldbody.add_body(name="bottle", pos=[0, 0, top])
+            cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
+            bottle.add_geom(name="bottle_body", type=cyl, size=[obj.body_radius, obj.body_height / 2, 0],
+                            pos=[0, 0, obj.body_height / 2], rgba=list(obj.body_rgba))
+            shoulder_r = 0.5 * (obj.body_radius + obj.neck_radius)
+            bottle.add_geom(name="bottle_shoulder", type=cyl, size=[shoulder_r, obj.shoulder_height / 2, 0],
+                            pos=[0, 0, obj.body_height + obj.shoulder_height / 2], rgba=list(obj.body_rgba))
+            bottle.add_geom(name="bottle_neck", type=cyl, size=[obj.neck_radius, obj.neck_height / 2, 0],
+                            pos=[0, 0, obj.body_height + obj.shoulder_height + obj.neck_height / 2],
+                            rgba=list(obj.body_rgba))
+            cap = bottle.add_body(name="cap", pos=[0, 0, obj.cap_base])
+            cap.add_joint(name="cap_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], range=[0, 2 * math.pi],
+                          limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=cfg.cap_damping)
+            cap.add_geom(name="cap", type=cyl, size=[obj.cap_radius, obj.cap_height / 2, 0], pos=[0, 0, obj.cap_height / 2],
+                         rgba=list(obj.cap_rgba), mass=obj.cap_mass, condim=4, friction=[cfg.cap_friction, 0.02, 0.001])
+            # a visual stripe so a camera can see the cap turn
+            cap.add_geom(name="cap_mark", type=mujoco.mjtGeom.mjGEOM_BOX,
+                         size=[obj.cap_radius * 0.8, 0.0025, 0.0006], pos=[obj.cap_radius * 0.2, 0, obj.cap_height],
+                         rgba=[1, 1, 1, 1], contype=0, conaffinity=0, mass=0, density=0)
         pos, quat = scene.palm_down_mount((-cfg.knuckle_offset, 0.0), top + obj.cap_top + cfg.palm_clearance)
         attach_hand(spec, "rh/", pos, quat)
         # contact sensors: is there a contact with the cap inside pad i's sensing volume (either geom order)?

@@ -51,6 +51,9 @@ def cmd_prepare(args) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
+    if summary["broken"]:
+        print(f"left out {len(summary['broken'])} broken trajectory(ies) (--skip-broken); `vtdex data check "
+              f"{args.src}` lists every problem")
     print(f"threshold {summary['threshold']:.4g} V")
     for split, s in summary["splits"].items():
         print(f"  {split:5s}: {s['n_trajectories']} trajectories, {s['n_samples']} samples in {s['n_shards']} shard(s) "
@@ -125,7 +128,9 @@ def register(subparsers) -> None:
     p.add_argument("--size", type=int, default=240, help="square crop size in pixels (default 240)")
     p.add_argument("--shard-size", type=int, default=512)
     p.add_argument("--workers", type=int, default=0, help="frame-decoding processes (0 = in this process)")
-    p.add_argument("--skip-broken", action="store_true", help="leave out broken trajectories instead of failing")
+    p.add_argument("--skip-broken", action="store_true",
+                   help="leave out broken trajectories (also those with a sample frame that does not decode) "
+                        "instead of failing")
     p.add_argument("--trust-pickles", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true")

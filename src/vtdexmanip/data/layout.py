@@ -506,8 +506,8 @@ def scan_dataset(
     errors = [p for p in problems if p.severity == "error"]
     if strict and errors:
         raise DatasetError(
-            f"dataset at {root} has {len(errors)} problem(s); fix them or call scan_dataset(..., strict=False) "
-            "to skip the broken trajectories",
+            f"dataset at {root} has {len(errors)} problem(s); run `vtdex data check {root}` to list them, then fix "
+            "them or leave the broken trajectories out (`vtdex data prepare --skip-broken`, strict=False)",
             errors,
         )
     return Dataset(root=root, trajectories=trajectories, problems=problems)

@@ -54,7 +54,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset as _TorchDataset
 
-from .layout import N_SENSORS, Trajectory, _crop_job, force_to_voltage, scaled_center_crop, scan_dataset
+from .layout import N_SENSORS, Trajectory, _check_image, _crop_job, force_to_voltage, scaled_center_crop, scan_dataset
 
 __all__ = [
     "FORMAT_NAME",
@@ -151,7 +151,7 @@ def load_frame(path: str | os.PathLike, size: int = 240) -> np.ndarray:
     try:
         return scaled_center_crop(path, size)
     except ValueError as exc:
-        raise PackedDataError(f"{exc}; run vtdexmanip.data.layout.check_dataset(src) to list every broken file") from exc
+        raise PackedDataError(f"{exc}; run `vtdex data check DIR` on the dataset folder to list every broken file") from exc
 
 
 # --------------------------------------------------------------------------------------
@@ -288,6 +288,7 @@ def _write_shard(
     size: int,
     thr: float,
     pool,
+    src: Path | None = None,
 ) -> None:
     n = len(rows)
     tmp = split_dir / f".{name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
@@ -310,7 +311,8 @@ def _write_shard(
                 images[k] = fr
         except ValueError as exc:  # raised by scaled_center_crop, names the frame
             raise PackedDataError(
-                f"{exc}; run vtdexmanip.data.layout.check_dataset(src) to list every broken file"
+                f"{exc}; run `vtdex data check {src or 'DIR'}` to list every broken file, or "
+                "`vtdex data prepare --skip-broken` to leave their trajectories out"
             ) from exc
         images.flush()
         del images
@@ -337,6 +339,24 @@ def _write_shard(
         raise
 
 
+def _drop_undecodable(trajectories: list[Trajectory], thr: float, trim: float,
+                      workers: int = 0) -> tuple[list[Trajectory], list[dict]]:
+    """Leave out the trajectories with a frame that would become a sample but does not decode."""
+    jobs = [(k, t.frame_paths[p]) for k, t in enumerate(trajectories) for p in select_frames(t.tactile_flat, thr, trim)]
+    if workers and workers > 0 and jobs:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers) as pool:
+            errors = pool.map(_check_image, [path for _, path in jobs], chunksize=16)
+    else:
+        errors = [_check_image(path) for _, path in jobs]
+    bad: dict[int, dict] = {}
+    for (k, path), err in zip(jobs, errors):
+        if err is not None and k not in bad:
+            bad[k] = {"vid": trajectories[k].vid, "path": str(path), "reason": f"cannot decode image ({err})"}
+    return [t for k, t in enumerate(trajectories) if k not in bad], list(bad.values())
+
+
 def prepare(
     src: str | os.PathLike,
     dst: str | os.PathLike,
@@ -360,12 +380,15 @@ def prepare(
     the on-frame rule.  ``shard_size`` is the number of samples per shard and
     ``workers`` > 0 decodes frames in that many processes.  With ``strict`` any
     problem found by the (non-decoding) scan aborts; otherwise broken
-    trajectories are skipped; ``trust_pickles`` allows arbitrary objects in the
-    tactile pickles.  ``progress`` receives one line per shard written.
-    ``src`` is only read.
+    trajectories are skipped: those the scan finds broken and those with a
+    frame that becomes a sample but does not decode (only these frames are
+    decoded up front, in ``workers`` processes if given); ``trust_pickles``
+    allows arbitrary objects in the tactile pickles.  ``progress`` receives one
+    line per shard written and per trajectory skipped.  ``src`` is only read.
 
     Returns a summary ``{"threshold", "splits": {split: {"n_trajectories",
-    "n_samples", "n_shards", "written", "skipped"}}}``.
+    "n_samples", "n_shards", "written", "skipped"}}, "broken": [{"vid", "path",
+    "reason"}]}`` (``broken``: the trajectories left out, empty when strict).
     """
     src_p, dst_p = Path(src).resolve(), Path(dst).resolve()
     if dst_p == src_p or _is_relative_to(dst_p, src_p):
@@ -375,9 +398,20 @@ def prepare(
     say = progress or (lambda msg: None)
 
     ds = scan_dataset(src_p, strict=strict, trust_pickles=trust_pickles)
-    if len(ds) == 0:
-        raise PackedDataError(f"no usable trajectories in {src_p}; run check_dataset({str(src_p)!r}) to see why")
     thr = effective_threshold(voltage_threshold, force_threshold)
+    broken_by_vid: dict[str, dict] = {}  # what the scan left out (non-strict), one problem per trajectory
+    for p in ds.problems:
+        if p.severity == "error" and p.vid is not None:
+            broken_by_vid.setdefault(p.vid, {"vid": p.vid, "path": p.path, "reason": f"{p.kind}: {p.message}"})
+    broken = list(broken_by_vid.values())
+    trajectories = list(ds)
+    if not strict:
+        trajectories, undecodable = _drop_undecodable(trajectories, thr, trim, workers)
+        broken += undecodable
+        for b in broken:
+            say(f"skipping trajectory {b['vid']}: {b['path']}: {b['reason']}")
+    if not trajectories:
+        raise PackedDataError(f"no usable trajectories in {src_p}; run `vtdex data check {src_p}` to see why")
     config = {
         "seed": int(seed),
         "val_fraction": float(val_fraction),
@@ -388,7 +422,7 @@ def prepare(
         "trim": float(trim),
         "shard_size": int(shard_size),
     }
-    by_vid = {t.vid: t for t in ds}
+    by_vid = {t.vid: t for t in trajectories}
     splits = split_vids(list(by_vid), seed, val_fraction)
     dst_p.mkdir(parents=True, exist_ok=True)
 
@@ -397,7 +431,7 @@ def prepare(
         import multiprocessing as mp
 
         pool = mp.get_context("spawn").Pool(workers)
-    summary: dict[str, Any] = {"threshold": thr, "splits": {}}
+    summary: dict[str, Any] = {"threshold": thr, "splits": {}, "broken": broken}
     try:
         for split, vids in splits.items():
             trajs = [by_vid[v] for v in vids]
@@ -427,10 +461,11 @@ def prepare(
                 if index_path.exists():  # a shard went bad under an otherwise current index
                     index_path.unlink()
                 say(f"{split}: writing {name} ({b - a} samples)")
-                _write_shard(split_dir, name, fp, trajs, np.arange(a, b), traj_col, pos_col, size, thr, pool)
+                _write_shard(split_dir, name, fp, trajs, np.arange(a, b), traj_col, pos_col, size, thr, pool,
+                             src=src_p)
                 written += 1
 
-            classes = {str(t.class_id): t.cls for t in sorted(ds, key=lambda t: t.class_id)}
+            classes = {str(t.class_id): t.cls for t in sorted(trajectories, key=lambda t: t.class_id)}
             index = {
                 "format": FORMAT_NAME,
                 "version": FORMAT_VERSION,
@@ -483,7 +518,7 @@ def load_index(dst: str | os.PathLike, split: str) -> dict:
     """The parsed ``<dst>/<split>/index.json``; a :class:`PackedDataError` explains how
     to (re)build it when it is missing or unreadable."""
     path = Path(dst) / split / "index.json"
-    fix = f"run vtdexmanip.data.preprocess.prepare(<raw dataset folder>, {str(dst)!r}) (it resumes an interrupted run)"
+    fix = f"run `vtdex data prepare SRC {dst}` (it resumes an interrupted run)"
     if not path.is_file():
         raise PackedDataError(f"packed index {path} not found: the folder was never prepared or the run did not finish; {fix}")
     try:

@@ -98,7 +98,7 @@ def cmd_train(args) -> int:
     cfg = RunConfig(**ident, num_envs=args.num_envs,
                     iterations=args.iterations, nthread=args.threads, tactile=_tactile_dict(args), out=args.out,
                     max_minutes=args.max_minutes, privileged=not args.no_privileged,
-                    objects=tuple(args.object) if args.object else None, camera=args.camera,
+                    objects=_train_objects(args), camera=args.camera,
                     image_size=args.image_size, render_workers=args.render_workers,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
                     torch_threads=args.torch_threads, action_ema=args.action_ema,
@@ -138,6 +138,19 @@ def _print_curve_summary(history_path: str) -> None:
               f"{fmt(r['success_rate'], '5.2f')} | {fmt(r['mean_progress_max'], '6.2f')}")
 
 
+def _train_objects(args) -> tuple[str, ...] | None:
+    """--object values, user files given --object-scale unless they carry their own @SCALE."""
+    if args.object_scale is not None:
+        from .sim.user_objects import is_user_object_spec, with_scale
+
+        if not (args.object_scale > 0):
+            raise ValueError(f"--object-scale must be a positive number, got {args.object_scale}")
+        if not any(is_user_object_spec(o) for o in args.object or ()):
+            raise ValueError("--object-scale scales user object files: give one with --object PATH")
+        return tuple(with_scale(o, args.object_scale) for o in args.object)
+    return tuple(args.object) if args.object else None
+
+
 def cmd_eval(args) -> int:
     from .rl.evaluate import evaluate
 
@@ -157,7 +170,7 @@ def cmd_eval(args) -> int:
     if args.num_envs is not None and args.num_envs < 1:
         raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
     result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
-                      seed=args.seed, tactile=overrides, checkpoint=args.checkpoint)
+                      seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -184,7 +197,8 @@ def cmd_view(args) -> int:
         path = render_rollout(args.task, args.out, args.steps, camera=args.camera, obj=args.object,
                               size=args.size, run_dir=args.run)
     else:
-        path = render_task_image(args.task, args.out, camera=args.camera, obj=args.object, size=args.size)
+        path = render_task_image(args.task, args.out, camera=args.camera, obj=args.object, size=args.size,
+                                 run_dir=args.run)
     print(f"written: {path}")
     return 0
 
@@ -242,8 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-minutes", type=float, default=None, metavar="M",
                    help="rewrite checkpoints/latest.pt at least every M minutes (default 2; 0: only every "
                         "save_interval iterations)")
-    p.add_argument("--object", action="append", default=None,
-                   help="object name or a user mesh (.obj/.stl) / MJCF (.xml) path; repeatable")
+    p.add_argument("--object", action="append", default=None, metavar="NAME|PATH[@SCALE]",
+                   help="object name or a user file: mesh (.obj/.stl), MJCF fragment (.xml) or URDF (.urdf), "
+                        "optionally @SCALE (e.g. apple.obj@0.01 for a mesh in cm); repeatable")
+    p.add_argument("--object-scale", type=float, default=None, metavar="S",
+                   help="scale for every --object file without its own @SCALE (lengths x S)")
     p.add_argument("--no-privileged", action="store_true", help="hand-over: the actor sees no privileged state")
     p.add_argument("--camera", default="ego", choices=["ego", "arm", "third"])
     p.add_argument("--image-size", type=int, default=None, help="render size (default 224 paper, 112 quick)")
@@ -258,7 +275,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="evaluate a run on seen / unseen objects")
     p.add_argument("run_dir")
-    p.add_argument("--split", default="both", choices=["seen", "unseen", "both"])
+    p.add_argument("--split", default=None, choices=["seen", "unseen", "both"],
+                   help="built-in object split (default: the run's own --object objects, reported as "
+                        "'train_objects', for runs trained on them; else both)")
+    p.add_argument("--object", action="append", default=None, metavar="NAME|PATH[@SCALE]",
+                   help="evaluate on these objects instead (reported as split 'objects'); repeatable")
     p.add_argument("--episodes", type=int, default=100, help="episodes per object")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--seed", type=int, default=12345)
@@ -285,8 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("view", help="render a task scene to a PNG")
-    p.add_argument("--task", default="bottle_cap")
-    p.add_argument("--object", default=None)
+    p.add_argument("--task", default=None, help="default: the --run's task, else bottle_cap")
+    p.add_argument("--object", default=None, metavar="NAME|PATH[@SCALE]",
+                   help="object to show (default: the --run's first training object, else the first seen one)")
     p.add_argument("--camera", default="ego")
     p.add_argument("--size", type=int, default=480)
     p.add_argument("--steps", type=int, default=0, help="record a rollout of K policy steps (.mp4 or .gif)")

@@ -1,17 +1,25 @@
-"""Deterministic evaluation of a trained run on its seen and unseen objects."""
+"""Deterministic evaluation of a trained run on its seen and unseen objects (or on its own / chosen objects)."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
 import torch
 
+from ..sim.user_objects import check_file_hashes, resolve_object_specs
 from .train import Trainer, atomic_write_json, build_run_env, load_checkpoint, run_config_from_dir
 
+TRAIN_OBJECTS = "train_objects"
+"""The split label of a run evaluated on the objects it was trained on (`vtdex train --object ...`)."""
+CHOSEN_OBJECTS = "objects"
+"""The split label of an evaluation on objects named at evaluation (`vtdex eval RUN --object ...`)."""
 
-def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: int | None = None,
-             seed: int = 12345, checkpoint: str | None = None, tactile: dict | None = None) -> dict:
+
+def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_envs: int | None = None,
+             seed: int = 12345, checkpoint: str | None = None, tactile: dict | None = None,
+             objects=None) -> dict:
     """Roll out the mean action until `episodes` episodes per object have finished.
 
     Success is the latched success of each finished episode. `checkpoint` (a file, e.g.
@@ -19,9 +27,18 @@ def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: i
     tactile options at evaluation (noise, hysteresis, threshold, masking a modality). Returns
     and writes ``RUN_DIR/eval.json`` (or ``eval_<tag>.json`` when options are overridden):
     success rate per object and per split.
+
+    Which objects: `objects` (built-in names or user files PATH[@SCALE]) are evaluated under the
+    split label "objects" (the file becomes ``eval_objects=<names>.json``). Otherwise a run trained
+    on `--object` is evaluated on those training objects under the label "train_objects"; their
+    files must still have the sha256 recorded at training (else a ValueError names the file).
+    Otherwise, and whenever `split` is given, the task's built-in splits: "seen", "unseen" or
+    "both" (the default for runs trained on the seen split).
     """
-    if split not in ("seen", "unseen", "both"):
+    if split is not None and split not in ("seen", "unseen", "both"):
         raise ValueError(f"split must be seen, unseen or both, got {split!r}")
+    if split is not None and objects:
+        raise ValueError("give a split or objects to evaluate on, not both")
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     if num_envs is not None and num_envs < 1:
@@ -31,19 +48,31 @@ def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: i
     if state["task"] != cfg.task or state["method"] != cfg.method:
         raise ValueError(f"checkpoint {checkpoint} is for task {state['task']!r} / method {state['method']!r}, "
                          f"but the run {run_dir} is {cfg.task!r} / {cfg.method!r}")
-    trainer = Trainer(cfg, quiet=True)  # builds the same policy architecture
+    if objects:
+        sets = {CHOSEN_OBJECTS: resolve_object_specs(objects)}
+    elif split is None and cfg.objects:
+        check_file_hashes(cfg.object_files, f"cannot evaluate {run_dir} on its training objects")
+        sets = {TRAIN_OBJECTS: tuple(cfg.objects)}
+    else:
+        split = split or "both"
+        sets = {sp: None for sp in (["seen", "unseen"] if split == "both" else [split])}
+    # builds the same policy architecture (on the first objects evaluated: the training files may be gone)
+    trainer = Trainer(dataclasses.replace(cfg, objects=next(iter(sets.values()))), quiet=True)
     trainer.alg.load(state["alg"], None, strict=True)
     policy = trainer.alg.get_policy()
     policy.eval()
-    splits = ["seen", "unseen"] if split == "both" else [split]
     result = {"run": run_dir, "task": cfg.task, "method": cfg.method, "iteration": int(state["iteration"]),
               "checkpoint": checkpoint or os.path.join(run_dir, "checkpoints", "latest.pt"),
               "episodes_per_object": episodes, "seed": seed, "tactile": tactile or cfg.tactile, "splits": {}}
-    for sp in splits:
-        names = trainer.env.task.object_names(sp)
-        n_env = num_envs or max(len(names), min(64, len(names) * episodes))
-        n_env = int(np.ceil(n_env / len(names)) * len(names))  # the same number of envs per object
-        env, vec, _ = build_run_env(cfg, n_env, seed, sp, tactile=tactile)
+    chosen_names: list[str] = []
+    for sp, objs in sets.items():
+        count = len(objs) if objs else len(trainer.env.task.object_names(sp))
+        n_env = num_envs or max(count, min(64, count * episodes))
+        n_env = int(np.ceil(n_env / count) * count)  # the same number of envs per object
+        env, vec, _ = build_run_env(cfg, n_env, seed, "seen" if objs else sp, tactile=tactile, objects=objs)
+        names = _object_labels(env.objects, objs) if objs else trainer.env.task.object_names(sp)
+        if sp == CHOSEN_OBJECTS:
+            chosen_names = names
         obs = vec.get_observations()
         counts = np.zeros(len(names), dtype=int)
         succ = np.zeros(len(names), dtype=int)
@@ -64,8 +93,22 @@ def evaluate(run_dir: str, split: str = "both", episodes: int = 100, num_envs: i
                           "mean_progress_max": float(np.mean(progress[i]))} for i, n in enumerate(names)}
         result["splits"][sp] = {"success_rate": float(succ.sum() / counts.sum()), "episodes": int(counts.sum()),
                                 "objects": per_object}
-    name = "eval.json" if tactile is None else "eval_" + "_".join(f"{k}={v}" for k, v in sorted(tactile.items())
-                                                                   if v is not None).replace(" ", "") + ".json"
+        if objs:
+            result["splits"][sp]["specs"] = list(objs)
+    tags = [f"{k}={v}" for k, v in sorted((tactile or {}).items()) if v is not None]
+    if chosen_names:
+        tags.append("objects=" + "+".join(chosen_names))
+    name = "eval.json" if tactile is None and not chosen_names else \
+        "eval_" + "_".join(tags).replace(" ", "").replace(os.sep, "_") + ".json"
     atomic_write_json(os.path.join(run_dir, name), result)
     result["file"] = os.path.join(run_dir, name)
     return result
+
+
+def _object_labels(objects, specs) -> list[str]:
+    """Result keys of evaluated objects: their names, or their file names where two share a name."""
+    names = [o.name for o in objects]
+    if len(set(names)) == len(names):
+        return names
+    names = [os.path.basename(str(s)) for s in specs]
+    return names if len(set(names)) == len(names) else [f"{n}#{k}" for k, n in enumerate(names)]

@@ -32,6 +32,7 @@ from ..atomic import atomic_torch_save, atomic_write_bytes
 from ..atomic import atomic_write_json as _atomic_write_json
 from ..models.methods import get_method
 from ..safe_load import from_plain, safe_torch_load, to_plain
+from ..sim.user_objects import check_file_hashes, file_hashes, resolve_object_specs
 from ..tactile import TactileConfig
 from ..tasks.base import EnvConfig, VTDexEnv
 from ..tasks.registry import make_task
@@ -87,7 +88,11 @@ class RunConfig:
     privileged: bool = True
     """For tasks whose original actor saw privileged state (hand-over): keep feeding it."""
     objects: tuple[str, ...] | None = None
-    """Train on these objects (names or user mesh paths) instead of the seen split."""
+    """Train on these objects (names or user files PATH[@SCALE]) instead of the seen split; `train` stores
+    user paths absolute."""
+    object_files: dict = field(default_factory=dict)
+    """sha256 of every file the user objects are read from ({absolute path: hex}), recorded by `train`
+    at the start of a run and checked on resume, eval and view (`sim.user_objects.check_file_hashes`)."""
     camera: str = "ego"
     """Viewpoint of vision methods: ego, arm or third (state-only methods render nothing)."""
     image_size: int | None = None
@@ -628,11 +633,14 @@ def train(config: RunConfig, resume: str | None = None, quiet: bool = False, *, 
         saved.max_minutes = config.max_minutes
         saved.checkpoint_minutes = config.checkpoint_minutes
         config = saved
+        check_file_hashes(config.object_files, f"cannot resume {resume}")
     else:
         get_method(config.method)  # an unknown method or task fails before any folder is touched
         from ..tasks.registry import get_task_class
 
         get_task_class(config.task)
+        objects = resolve_object_specs(config.objects)  # absolute, so the run can resume from anywhere
+        config = dataclasses.replace(config, objects=objects, object_files=file_hashes(objects))
         _claim_run_dir(config.run_dir(), overwrite)
     trainer = Trainer(config, quiet=quiet)
     if resume:

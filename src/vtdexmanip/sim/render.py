@@ -48,12 +48,32 @@ def render(model, data, camera: str, size: int = 224, geomgroups: tuple[int, ...
     return image
 
 
-def render_task_image(task_name: str, out: str, camera: str = "ego", obj: str | None = None, size: int = 480) -> str:
+def run_view_setup(run_dir: str | None, task_name: str | None, obj: str | None):
+    """(run config or None, task name, object) for `vtdex view`: with a run, its task and, unless `obj` is
+    given, its first training object (`--object` runs; the files' recorded sha256 is checked)."""
+    if run_dir is None:
+        return None, task_name or "bottle_cap", obj
+    from ..rl.train import run_config_from_dir
+    from .user_objects import check_file_hashes
+
+    cfg = run_config_from_dir(run_dir)
+    if task_name is not None and cfg.task != task_name:
+        raise ValueError(f"run {run_dir} was trained on {cfg.task!r}, not {task_name!r}")
+    if obj is None and cfg.objects:
+        check_file_hashes(cfg.object_files, f"cannot show {run_dir} with its training objects")
+        obj = cfg.objects[0]
+    return cfg, cfg.task, obj
+
+
+def render_task_image(task_name: str | None, out: str, camera: str = "ego", obj: str | None = None, size: int = 480,
+                      run_dir: str | None = None) -> str:
+    """The task's scene at reset (with `run_dir`: the run's task and first training object) as a PNG."""
     from PIL import Image
 
     from ..tasks.base import EnvConfig, VTDexEnv
     from ..tasks.registry import make_task
 
+    _, task_name, obj = run_view_setup(run_dir, task_name, obj)
     env = VTDexEnv(make_task(task_name), EnvConfig(num_envs=1, objects=(obj,) if obj else None, nthread=1))
     env.reset(seed=0)
     model = env.object_models[0]
@@ -348,10 +368,11 @@ def _render_worker(pipe, models, model_index, camera_id, size, shm_spec) -> None
         s.close()
 
 
-def render_rollout(task_name: str, out: str, steps: int, camera: str = "ego", obj: str | None = None,
+def render_rollout(task_name: str | None, out: str, steps: int, camera: str = "ego", obj: str | None = None,
                    size: int = 320, run_dir: str | None = None, seed: int = 0, fps: int = 30) -> str:
     """A short rollout as a video (.mp4 through imageio-ffmpeg, or .gif): random actions, or the mean
-    action of a trained run's policy when `run_dir` is given. Frames are drawn every other policy step."""
+    action of a trained run's policy when `run_dir` is given (on `obj`, by default the run's first training
+    object, else the first seen one). Frames are drawn every other policy step."""
     import imageio.v2 as imageio
     import torch
 
@@ -364,13 +385,12 @@ def render_rollout(task_name: str, out: str, steps: int, camera: str = "ego", ob
         raise ValueError(f"video output must end in .mp4 or .gif, got {out!r}")
     rng = np.random.default_rng(seed)
     policy = vec = None
+    cfg, task_name, obj = run_view_setup(run_dir, task_name, obj)
     if run_dir is not None:
-        from ..rl.train import Trainer, load_checkpoint, run_config_from_dir
+        from ..rl.train import Trainer, load_checkpoint
 
-        cfg = run_config_from_dir(run_dir)
-        if cfg.task != task_name:
-            raise ValueError(f"run {run_dir} was trained on {cfg.task!r}, not {task_name!r}")
         cfg.num_envs = 1
+        cfg.objects = (obj,) if obj else None
         trainer = Trainer(cfg, quiet=True)
         trainer.alg.load(load_checkpoint(run_dir)["alg"], None, strict=True)
         policy, vec, env = trainer.alg.get_policy(), trainer.vec, trainer.env

@@ -152,3 +152,34 @@ def test_timeout_is_truncation():
     env.progress_buf[:] = env.episode_length - 1
     _, _, terminated, truncated, info = env.step(np.zeros((2, 20)))
     assert truncated.all() and not terminated.any() and "final_obs" in info
+
+
+def test_touch_gate_counts_pad_pushes_and_ignores_untouched_ones():
+    # env 0: the index pads press on the cap; env 1: fingers straight, nothing touches the cap
+    env = make(2, reset_noise=False, objects=("water_500ml",))
+    a = -np.ones((2, env.num_actions))
+    names = [env.model.actuator(int(i)).name.split(":")[-1] for i in env.act_ids]
+    for k, v in (("A_WRJ1", 0.0), ("A_WRJ0", 0.0), ("A_FFJ3", 0.0), ("A_FFJ2", 0.6), ("A_FFJ1", 0.2)):
+        a[0, names.index(k)] = v
+    for _ in range(90):
+        env.step(a)
+    pads = env.task.pads_on_cap(env)
+    assert pads[0].any() and not pads[1].any()
+    for speed in (2.0, -2.0):
+        env.sim.qvel[:, env.task.cap_d] = speed
+        terms = env.task.reward_terms(env)
+        v = terms["velocity"] / env.task.config.velocity_weight
+        if speed > 0:  # a forward turn counts only while a pad touches the cap
+            assert v[0] == pytest.approx(speed) and v[1] == 0.0
+        else:  # turning back is always penalised (the benchmark's rule)
+            np.testing.assert_allclose(v, [speed, speed])
+
+
+def test_action_ema_smooths_joint_targets():
+    env = make(1, reset_noise=False, action_ema=0.25)
+    prev = env.sim.ctrl[0, env.act_ids].copy()
+    a = np.ones((1, env.num_actions))
+    env.step(a)
+    np.testing.assert_allclose(env.sim.ctrl[0, env.act_ids], 0.25 * env.ctrl_hi + 0.75 * prev, rtol=1e-6)
+    with pytest.raises(ValueError, match="action_ema"):
+        make(1, action_ema=0.0)

@@ -109,12 +109,14 @@ def _batch_actions(params: np.ndarray, t: int, period: float) -> np.ndarray:
 
 def search_motion(task: str, obj: str, population: int = 32, generations: int = 8, elite: int = 6,
                   period_steps: float = 20.0, seed: int = 0, horizon: int | None = None,
-                  nthread: int = 0, log=None) -> tuple[Motion, float]:
-    """Cross-entropy search over periodic open-loop motions on one object; fitness = episode max progress.
+                  nthread: int = 0, resets: int = 4, log=None) -> tuple[Motion, float]:
+    """Cross-entropy search over periodic open-loop motions on one object.
 
-    Returns the best motion and its fitness (from one noisy reset per candidate).
+    Fitness = the mean over `resets` noisy resets of the episode's maximum progress, so that the
+    motion found does not depend on one lucky start (one reset per candidate finds motions that
+    succeed from about one start in eight). Returns the best motion and its fitness.
     """
-    env = _env(task, "seen", population, seed, objects=(obj,), nthread=nthread)
+    env = _env(task, "seen", population * resets, seed, objects=(obj,), nthread=nthread)
     a_dim = env.num_actions
     horizon = horizon or env.episode_length
     rng = np.random.default_rng(seed)
@@ -126,16 +128,19 @@ def search_motion(task: str, obj: str, population: int = 32, generations: int = 
         params = mean + std * rng.standard_normal((population, 3, a_dim))
         params[:, 1] = np.abs(params[:, 1])
         env.reset(seed=seed + g)
-        fit = np.full(population, -np.inf)
-        done_any = np.zeros(population, bool)
+        n = population * resets
+        fit = np.full(n, -np.inf)
+        done_any = np.zeros(n, bool)
+        tiled = np.repeat(params, resets, axis=0)
         for t in range(horizon):
-            _, _, term, trunc, info = env.step(_batch_actions(params, t, period_steps))
+            _, _, term, trunc, info = env.step(_batch_actions(tiled, t, period_steps))
             fit = np.where(done_any, fit, np.maximum(fit, env.episode_progress_max))
             ep = info.get("episode")
             if ep is not None:  # keep the finished episode's maximum, then ignore the fresh one
                 fit[ep["ids"]] = np.where(done_any[ep["ids"]], fit[ep["ids"]],
                                           np.maximum(fit[ep["ids"]], ep["progress_max"]))
                 done_any[ep["ids"]] = True
+        fit = fit.reshape(population, resets).mean(axis=1)
         order = np.argsort(-fit)
         el = params[order[:elite]]
         mean, std = el.mean(axis=0), el.std(axis=0) + np.array([0.05, 0.03, 0.1])[:, None]
@@ -164,7 +169,7 @@ def replay_motion(task: str, split: str, obj: str, motion: Motion, episodes: int
 
 # -- the card -----------------------------------------------------------------------------------------------
 def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool = False,
-              feasibility_episodes: int = 10, generations: int = 8, population: int = 32,
+              feasibility_episodes: int = 10, generations: int = 8, population: int = 24,
               nthread: int = 0, log=print) -> dict:
     from .tasks.registry import make_task
 

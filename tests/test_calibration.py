@@ -1,0 +1,45 @@
+"""Calibration: cards, chance success, and the asymmetric critic."""
+
+import numpy as np
+import pytest
+
+from vtdexmanip.calibrate import calibrate, card_markdown, make_policy, rollout, write_card
+from vtdexmanip.rl.train import RunConfig, Trainer, make_env
+
+
+def test_card_has_every_policy_split_and_term(tmp_path):
+    card = calibrate("handover", episodes=6, seed=0, nthread=1, log=lambda *a: None)
+    for kind in ("zero", "random", "smoothed_random"):
+        for split in ("seen", "unseen"):
+            entry = card["policies"][kind][split]
+            assert 0.0 <= entry["success_rate"] <= 1.0 and entry["episodes"] >= 6
+            assert set(entry["objects"]) == set(make_env("handover", 1, 0, split).task.object_names(split))
+    env = make_env("handover", 2, 0)
+    env.reset(seed=0)
+    *_, info = env.step(np.zeros((2, env.num_actions), np.float32))
+    assert set(card["reward_terms_random"]["seen"]) == set(info["reward_terms"])
+    assert card["env_steps_per_s"]["random"]["seen"] > 0
+    js, md = write_card(card, str(tmp_path), "vtdex calibrate --task handover")
+    text = open(md).read()
+    assert "smoothed_random" in text and "| random |" in text and "handover" in text
+
+
+@pytest.mark.parametrize("task,episodes", [("bottle_cap", 10), ("faucet", 10), ("lever", 10)])
+def test_random_policy_rarely_succeeds(task, episodes):
+    env = make_env(task, episodes, seed=3, nthread=1)
+    res = rollout(env, make_policy("random", env.num_envs, env.num_actions, 3), 1)
+    assert np.sum(res.success * res.episodes) <= 0.05 * res.episodes.sum() + 1e-9
+
+
+def test_critic_sees_privileged_state_actor_does_not(tmp_path):
+    sym = Trainer(RunConfig(task="bottle_cap", method="t", num_envs=2, nthread=1, asymmetric=False,
+                            out=str(tmp_path / "sym")), quiet=True)
+    asym = Trainer(RunConfig(task="bottle_cap", method="t", num_envs=2, nthread=1, asymmetric=True,
+                             out=str(tmp_path / "asym")), quiet=True)
+    assert "privileged" not in asym.groups and "privileged" in asym.critic_groups
+    assert asym.train_cfg["obs_groups"]["actor"] == sym.train_cfg["obs_groups"]["actor"]
+    a_sym, a_asym = sym.alg.get_policy(), asym.alg.get_policy()
+    assert a_sym.state_enc.in_features == a_asym.state_enc.in_features == 48
+    priv = asym.env.privileged_dim
+    assert asym.alg.critic.state_enc.in_features == 48 + priv
+    assert sym.alg.critic.state_enc.in_features == 48

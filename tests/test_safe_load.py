@@ -181,3 +181,58 @@ def test_vision_weights_refused(tmp_path, kind):
     with pytest.raises(UnsafeFileError, match=r"refused to load .*resnet18\.pth.*unsafe"):
         build_backbone("resnet18", weights=pt)
     assert not marker.exists()
+
+
+# -- TorchScript archives (OpenAI's CLIP file) ------------------------------------------------------------------
+class _Scripted(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.visual = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.LayerNorm(4))
+        self.scale = torch.nn.Parameter(torch.randn(5).half())
+        self.register_buffer("resolution", torch.tensor(224))
+
+    def forward(self, x):
+        return self.visual(x) * self.scale[0]
+
+
+def _scripted_archive(path: Path) -> dict:
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        module = torch.jit.trace(_Scripted(), torch.zeros(1, 3), check_trace=False)
+        module.save(str(path))
+        return dict(torch.jit.load(str(path)).state_dict())
+
+
+def test_torchscript_tensors_are_read_without_jit_load(tmp_path):
+    from vtdexmanip.safe_load import read_torchscript_state_dict
+
+    path = tmp_path / "ts.pt"
+    want = _scripted_archive(path)
+    got = read_torchscript_state_dict(path)
+    assert list(got) == list(want)
+    for key in want:
+        assert got[key].dtype == want[key].dtype and torch.equal(got[key], want[key]), key
+
+
+def test_torchscript_archive_with_code_in_its_pickle_is_refused(tmp_path):
+    import zipfile
+
+    from torch import nn
+
+    from vtdexmanip.models.vision import BACKBONES
+
+    src, evil, marker = tmp_path / "ts.pt", tmp_path / "ViT-B-16.pt", tmp_path / "ran"
+    _scripted_archive(src)
+    payload = pickle.dumps(_Touch(marker), protocol=2)
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(evil, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            zout.writestr(item, payload if item.filename.endswith("/data.pkl") else data)
+    with pytest.raises(UnsafeFileError, match=r"refused to load .*ViT-B-16\.pt.*unsafe.*system"):
+        BACKBONES["clip"].read_state_dict(evil, nn.Identity())
+    assert not marker.exists()
+    with zipfile.ZipFile(evil) as z:  # the payload is live: plain unpickling runs it
+        pickle.loads(z.read(next(n for n in z.namelist() if n.endswith("/data.pkl"))))
+    assert marker.exists()

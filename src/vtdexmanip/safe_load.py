@@ -9,10 +9,16 @@ raises :class:`UnreadableFileError`. Both are ``ValueError`` subclasses that nam
 
 :func:`to_plain` / :func:`from_plain` turn numpy arrays and scalars into tensors (and back,
 with the same dtypes and values), so that state saved from numpy needs no allow-list at all.
+
+:func:`read_torchscript_state_dict` reads the parameters and buffers of a TorchScript archive (OpenAI's
+CLIP file) without ``torch.jit.load``, which would compile and run the archive's code: its pickle
+is read with a restricted unpickler that knows tensors and stands in inert attribute holders for
+the scripted classes.
 """
 
 from __future__ import annotations
 
+import collections
 import io
 import os
 import pickle
@@ -27,7 +33,7 @@ import numpy as np
 import torch
 
 __all__ = ["UnsafeFileError", "UnreadableFileError", "allowed_globals", "safe_torch_load", "to_plain",
-           "from_plain"]
+           "from_plain", "read_torchscript_state_dict"]
 
 
 class UnsafeFileError(ValueError):
@@ -221,3 +227,110 @@ def from_plain(obj: Any) -> Any:
     if isinstance(obj, tuple):
         return tuple(from_plain(v) for v in obj)
     return obj
+
+
+# -- TorchScript archives without running their code ------------------------------------------------------------
+_STORAGE_DTYPES = {
+    "FloatStorage": torch.float32, "DoubleStorage": torch.float64, "HalfStorage": torch.float16,
+    "BFloat16Storage": torch.bfloat16, "LongStorage": torch.int64, "IntStorage": torch.int32,
+    "ShortStorage": torch.int16, "CharStorage": torch.int8, "ByteStorage": torch.uint8, "BoolStorage": torch.bool,
+    "ComplexFloatStorage": torch.complex64, "ComplexDoubleStorage": torch.complex128,
+}
+
+
+class _ScriptObject:
+    """Stands in for a scripted class (``__torch__.*``): a bag of attributes, nothing runs."""
+
+    def __setstate__(self, state):
+        if not isinstance(state, dict):
+            raise pickle.UnpicklingError(f"{type(self).__name__}: a scripted object with a custom state is not "
+                                         "supported")
+        self.__dict__.update(state)
+
+
+class _StorageType:
+    def __init__(self, dtype: torch.dtype):
+        self.dtype = dtype
+
+
+def _rebuild_tensor(storage, storage_offset, size, stride, requires_grad=False, backward_hooks=None, metadata=None):
+    if not (isinstance(storage, tuple) and len(storage) == 2 and isinstance(storage[0], torch.UntypedStorage)):
+        raise pickle.UnpicklingError("a tensor without its storage record")
+    data, dtype = storage
+    return torch.empty((0,), dtype=dtype).set_(data, int(storage_offset), tuple(size), tuple(stride))
+
+
+class _TorchScriptUnpickler(pickle.Unpickler):
+    def __init__(self, data: bytes, archive: zipfile.ZipFile, prefix: str):
+        super().__init__(io.BytesIO(data))
+        self.archive, self.prefix = archive, prefix
+        self.classes: dict[str, type] = {}
+
+    def find_class(self, module: str, name: str):
+        if module == "__torch__" or module.startswith("__torch__."):
+            key = f"{module}.{name}"
+            if key not in self.classes:
+                self.classes[key] = type(name, (_ScriptObject,), {"__qualname__": key})
+            return self.classes[key]
+        if (module, name) == ("torch._utils", "_rebuild_tensor_v2"):
+            return _rebuild_tensor
+        if (module, name) == ("collections", "OrderedDict"):
+            return collections.OrderedDict
+        if module == "torch" and name in _STORAGE_DTYPES:
+            return _StorageType(_STORAGE_DTYPES[name])
+        raise pickle.UnpicklingError(f"Unsupported global: GLOBAL {module}.{name} was not an allowed global")
+
+    def persistent_load(self, pid):
+        if not (isinstance(pid, tuple) and len(pid) == 5 and pid[0] == "storage"
+                and isinstance(pid[1], _StorageType)):
+            raise pickle.UnpicklingError(f"unsupported persistent id {pid!r}")
+        raw = self.archive.read(f"{self.prefix}/data/{pid[2]}")
+        storage = torch.UntypedStorage.from_buffer(bytearray(raw), dtype=torch.uint8) if raw else \
+            torch.UntypedStorage(0)
+        return storage, pid[1].dtype
+
+
+def _flatten_script_object(obj: _ScriptObject, prefix: str, out: dict, seen: set) -> None:
+    seen.add(id(obj))
+    for key, value in vars(obj).items():
+        if isinstance(value, torch.Tensor):
+            out[prefix + key] = value
+        elif isinstance(value, _ScriptObject) and id(value) not in seen:
+            _flatten_script_object(value, f"{prefix}{key}.", out, seen)
+
+
+def read_torchscript_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """The tensors of a TorchScript archive's module tree, keyed like ``torch.jit.load(path).state_dict()``.
+
+    Only the archive's ``data.pkl`` is read, with an unpickler that rebuilds tensors and replaces
+    each scripted class by an inert attribute holder; the archive's code is never compiled or run.
+    Every tensor attribute counts (a scripted module's plain tensor attributes too). Raises
+    :class:`UnsafeFileError` if the pickle names anything else and :class:`UnreadableFileError` for a
+    corrupt archive.
+    """
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = [n for n in archive.namelist() if n.count("/") == 1 and n.endswith("/data.pkl")]
+            if len(names) != 1:
+                raise ValueError(f"expected one <archive>/data.pkl, found {len(names)}")
+            prefix = names[0].split("/")[0]
+            order = f"{prefix}/byteorder"
+            if order in archive.namelist() and archive.read(order).strip() not in (b"", b"little"):
+                raise ValueError(f"byte order {archive.read(order).strip().decode()!r} is not supported")
+            root = _TorchScriptUnpickler(archive.read(names[0]), archive, prefix).load()
+    except pickle.UnpicklingError as err:
+        if "was not an allowed global" in str(err):
+            name = _NAME_IN_MESSAGE.search(str(err))
+            raise UnsafeFileError(
+                f"refused to load {path}: it contains pickled code/objects outside the allow-list (unsafe): "
+                f"{''.join(g or '' for g in name.groups()) if name else err}; nothing from the file was run."
+            ) from None
+        raise UnreadableFileError(f"TorchScript archive {path} is unreadable ({err})") from err
+    except Exception as err:  # noqa: BLE001 -- zip errors, truncated storages, out-of-range tensors
+        raise UnreadableFileError(f"TorchScript archive {path} is unreadable ({type(err).__name__}: {err})") from err
+    if not isinstance(root, _ScriptObject):
+        raise UnreadableFileError(f"TorchScript archive {path} holds a {type(root).__name__}, not a module")
+    out: dict[str, torch.Tensor] = {}
+    _flatten_script_object(root, "", out, set())
+    return out

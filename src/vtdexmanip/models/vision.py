@@ -47,8 +47,9 @@ torchvision file has none).
 
 * ``resnet18``: torchvision's plain state dict (``resnet18-5c106cde.pth`` or ``resnet18-f37072fd.pth``);
   keys are ours unchanged, ``fc.weight`` / ``fc.bias`` are dropped.
-* ``clip``: OpenAI's ``ViT-B-16.pt`` is a TorchScript archive; it is opened with
-  ``torch.jit.load(map_location="cpu")`` and its ``visual.*`` entries are kept (the text tower,
+* ``clip``: OpenAI's ``ViT-B-16.pt`` is a TorchScript archive; its tensors are read without
+  ``torch.jit.load`` (which would run the archive's code; see ``safe_load.read_torchscript_state_dict``,
+  same keys as ``torch.jit.load(...).state_dict()``) and its ``visual.*`` entries are kept (the text tower,
   ``logit_scale``, ``input_resolution`` ... are dropped). open_clip state dicts (full model with
   ``visual.*`` keys, or the bare image tower) load the same way. Names are open_clip's, which equal
   OpenAI's: ``visual.conv1.weight``, ``visual.class_embedding``, ``visual.positional_embedding``,
@@ -93,7 +94,7 @@ torchvision file has none).
 from __future__ import annotations
 
 from ..atomic import atomic_torch_save
-from ..safe_load import safe_torch_load
+from ..safe_load import read_torchscript_state_dict, safe_torch_load
 
 import math
 import os
@@ -559,13 +560,8 @@ def _is_torchscript(path: Path) -> bool:
 
 def _read_payload(path: Path) -> Any:
     """The file's contents, read without running code from it (weights-only, see ``safe_load``)."""
-    if _is_torchscript(path):
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                return dict(torch.jit.load(str(path), map_location="cpu").state_dict())
-        except Exception as err:  # noqa: BLE001 -- re-raised with the file name
-            raise ValueError(f"could not read checkpoint {path}: {err}") from err
+    if _is_torchscript(path):  # OpenAI's CLIP file: its tensors, never its code (no torch.jit.load)
+        return read_torchscript_state_dict(path)
     return safe_torch_load(path, "cpu", what="checkpoint")
 
 

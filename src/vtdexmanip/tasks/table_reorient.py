@@ -369,6 +369,9 @@ class TableReorientConfig:
     max_tilt_deg: float = 45.0
     xy_noise: float = 0.015
     friction: float = OBJECT_FRICTION
+    density: float | None = 1000.0
+    """kg/m^3 of the built-in objects (the original's default density); None keeps their real-world masses,
+    which are 2-5x lighter and let a flicking hand slide or tip them in most random episodes (deviations)."""
     palm_clearance: float = 0.02
     """Palm surface above the object's top at the zero pose (m)."""
     knuckle_offset: float = 0.015
@@ -437,7 +440,12 @@ class TableReorientTask(FreeObjectState, Task):
         self.episode_length = self.config.episode_length
 
     def objects(self, split: str) -> tuple[ShapeObject, ...]:
-        return shape_objects(split)
+        objs = shape_objects(split)
+        d = self.config.density
+        if d is None:
+            return objs
+        return tuple(o.scaled(1.0, mass=float(np.clip(d * sum(p.volume() for p in o.parts), 0.01, 5.0)))
+                     for o in objs)
 
     def user_object(self, path: str) -> UserObject:
         return load_user_object(path)

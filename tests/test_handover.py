@@ -70,8 +70,8 @@ def test_scene_geometry_and_cameras():
     pad = d.site_xpos[m.site("receiver/robot0:touch_palm").id]
     assert abs(pad[2] + m.site("receiver/robot0:touch_palm").size[2] - 0.0015 - t.palm_surface_z) < 1e-5
     start, goal = t.start_pos[0], t.goal_pos[0]
-    np.testing.assert_allclose(start[:2], [0, -0.345], atol=1e-9)
-    np.testing.assert_allclose(goal[:2], [0, -0.655], atol=1e-9)
+    np.testing.assert_allclose(start[:2], [0, -0.39], atol=1e-9)
+    np.testing.assert_allclose(goal[:2], [0, -0.64], atol=1e-9)
     assert goal[2] - t.palm_surface_z == pytest.approx(0.0285)
     # both hands' fingertips, both palms, the start and the goal are inside the ego and third views
     tips = [d.xpos[m.body(b).id] for p in ("giver/", "receiver/") for b in hand_names(p)["fingertips"]]
@@ -286,7 +286,9 @@ def test_user_objects(tmp_path, filename, text):
     assert env.unstable_resets == 0 and env.sim.warning_counts().sum() == 0
     y = t.object_pos(env)[:, 1]
     assert np.all((y > -0.45) & (y < -0.26))  # resting on the giver's hand (a capsule rolls to the palm's heel)
-    assert np.all(t.object_pos(env)[:, 2] - t.palm_surface_z < 0.05)
+    # resting, not falling: at the original's start point (over the knuckles) the hammer lies on the fingers
+    assert np.all(t.object_pos(env)[:, 2] - t.palm_surface_z < 0.07)
+    assert np.all(np.abs(env.sim.qvel[:, t.obj_d + 2]) < 0.05)
     # at the goal pose, the (invisible) marker's geoms lie exactly on the object's
     m = env.model
     place_object(env, t.goal_pos, env.sim.mocap_quat[:, t.goal_mocap])

@@ -407,6 +407,10 @@ class HandoverConfig:
     hand_distance: float = 1.0
     start_clearance: float = 0.01
     """Gap between the object's bounding sphere and the giver's palm at the start (m)."""
+    start_along: float = 0.39
+    goal_along: float = 0.36
+    """Start / goal points, metres from the giver's / receiver's mount along its fingers: the original's
+    start (0, -0.39) and goal (0, -0.64) with mounts 1 m apart, a 0.25 m throw (was 0.345 / 0.345: 0.31 m)."""
     position_noise: float = 0.01
     hand_q_interval: float = 0.2
     hand_v_interval: float = 0.0
@@ -452,18 +456,19 @@ class HandoverTask(Task):
             return np.array([0.0, 0.0, cfg.mount_height]), mat_to_quat(palm_up_rotation(0.0))
         return np.array([0.0, -cfg.hand_distance, cfg.mount_height]), mat_to_quat(palm_up_rotation(math.pi))
 
-    def palm_point(self, prefix: str) -> np.ndarray:
-        """World point on the palm's contact surface where the object starts (giver) or is wanted (receiver)."""
+    def palm_point(self, prefix: str, along: float = PALM_POINT_Z) -> np.ndarray:
+        """World point on the palm's contact surface `along` metres from the mount along the fingers."""
         pos, quat = self.mount_pose(prefix)
         mat = np.zeros(9)
         mujoco.mju_quat2Mat(mat, quat)
-        return pos + mat.reshape(3, 3) @ np.array([0.0, PALM_CONTACT_Y, PALM_POINT_Z])
+        return pos + mat.reshape(3, 3) @ np.array([0.0, PALM_CONTACT_Y, along])
 
     def start_position(self, obj: HandoverObject) -> np.ndarray:
-        return self.palm_point(GIVER) + [0.0, 0.0, obj.bounding_radius + self.config.start_clearance]
+        return self.palm_point(GIVER, self.config.start_along) + [0.0, 0.0, obj.bounding_radius +
+                                                                  self.config.start_clearance]
 
     def goal_position(self, obj: HandoverObject) -> np.ndarray:
-        return self.palm_point(RECEIVER) + [0.0, 0.0, obj.rest_height]
+        return self.palm_point(RECEIVER, self.config.goal_along) + [0.0, 0.0, obj.rest_height]
 
     # -- scene ----------------------------------------------------------------------------------------
     def build_spec(self, obj: HandoverObject | UserHandoverObject, env_config: EnvConfig) -> mujoco.MjSpec:

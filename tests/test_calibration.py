@@ -43,3 +43,16 @@ def test_critic_sees_privileged_state_actor_does_not(tmp_path):
     priv = asym.env.privileged_dim
     assert asym.alg.critic.state_enc.in_features == 48 + priv
     assert sym.alg.critic.state_enc.in_features == 48
+
+
+def test_paper_preset_follows_the_original_schedule_per_task():
+    p = RunConfig(task="lever", method="t", preset="paper").resolved_preset()
+    assert (p.iterations, p.num_learning_epochs, p.save_interval, p.num_mini_batches) == (6000, 10, 100, 4)
+    p = RunConfig(task="handover", method="base", preset="paper").resolved_preset()
+    assert (p.iterations, p.num_learning_epochs, p.num_envs, p.hidden_dims) == (2200, 5, 200, (1024, 1024, 512))
+    assert RunConfig(task="faucet", method="vt_resnet18", preset="paper").resolved_preset().num_mini_batches == 16
+    q = RunConfig(task="lever", method="t", preset="quick").resolved_preset()
+    assert q.iterations == 300 and q.num_learning_epochs == 5
+    steps = {t: RunConfig(task=t, preset="paper").resolved_preset().iterations * 200 * 32
+             for t in ("bottle_cap", "faucet", "table_reorient")}
+    assert steps == {"bottle_cap": 16_000_000, "faucet": 13_440_000, "table_reorient": 32_640_000}

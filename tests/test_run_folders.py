@@ -120,6 +120,22 @@ def test_eval_num_envs_and_checkpoint_option(tmp_path, monkeypatch, capsys):
     assert "model_1.pt, model_2.pt" in err
 
 
+def test_policy_only_checkpoint_evaluates_like_the_full_one_and_refuses_resume(tmp_path, tiny, capsys):
+    run = tmp_path / "run"
+    train(_cfg(run, 2), quiet=True)
+    slim = tmp_path / "slim.pt"
+    tr.policy_only_checkpoint(str(run / "checkpoints" / "latest.pt"), str(slim))
+    assert slim.stat().st_size < (run / "checkpoints" / "latest.pt").stat().st_size
+    results = []
+    for ckpt in (run / "checkpoints" / "latest.pt", slim):
+        assert main(["eval", str(run), "--split", "seen", "--episodes", "1", "--checkpoint", str(ckpt), "--json"]) == 0
+        results.append(json.loads(capsys.readouterr().out)["splits"])
+    assert results[0] == results[1]
+    trainer = Trainer(_cfg(tmp_path / "other", 3), quiet=True)
+    with pytest.raises(ValueError, match="holds only a policy"):
+        trainer.load(str(slim))
+
+
 def _signal_during_collection(monkeypatch, trainer: Trainer, at_iteration: int, signals: list[int]) -> None:
     step = trainer.vec.step
 

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from ..sim.user_objects import check_file_hashes, resolve_object_specs
-from .train import Trainer, atomic_write_json, build_run_env, load_checkpoint, run_config_from_dir
+from .train import Trainer, atomic_write_json, build_run_env, load_checkpoint, load_policy, run_config_from_dir
 
 TRAIN_OBJECTS = "train_objects"
 """The split label of a run evaluated on the objects it was trained on (`vtdex train --object ...`)."""
@@ -58,7 +58,7 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
         sets = {sp: None for sp in (["seen", "unseen"] if split == "both" else [split])}
     # builds the same policy architecture (on the first objects evaluated: the training files may be gone)
     trainer = Trainer(dataclasses.replace(cfg, objects=next(iter(sets.values()))), quiet=True)
-    trainer.alg.load(state["alg"], None, strict=True)
+    load_policy(trainer.alg, state)
     policy = trainer.alg.get_policy()
     policy.eval()
     result = {"run": run_dir, "task": cfg.task, "method": cfg.method, "iteration": int(state["iteration"]),

@@ -69,6 +69,19 @@ PRESETS: dict[str, PPOPreset] = {
 }
 
 
+# The original's per-task PPO schedule (config/algos/ppo/*.yaml): iterations, epochs, checkpoint cadence.
+PAPER_TASK_OVERRIDES: dict[str, dict] = {
+    "bottle_cap": {"iterations": 2500, "num_learning_epochs": 10, "save_interval": 200},
+    "faucet": {"iterations": 2100, "num_learning_epochs": 10, "save_interval": 200},
+    "lever": {"iterations": 6000, "num_learning_epochs": 10, "save_interval": 100},
+    "table_reorient": {"iterations": 5100, "num_learning_epochs": 5, "save_interval": 500},
+    "inhand_reorient": {"iterations": 5100, "num_learning_epochs": 10, "save_interval": 400},
+    "handover": {"iterations": 2200, "num_learning_epochs": 5, "save_interval": 200},
+}
+PAPER_SIXTEEN_MINIBATCHES = ("v_resnet18", "vt_resnet18")
+"""The two ResNet18 methods use 16 minibatches in the original (4 elsewhere)."""
+
+
 @dataclass
 class RunConfig:
     task: str = "bottle_cap"
@@ -112,6 +125,10 @@ class RunConfig:
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
         p = dataclasses.replace(PRESETS[self.preset])
+        if self.preset == "paper":  # the original's per-task schedule (facts section 4)
+            p = dataclasses.replace(p, **PAPER_TASK_OVERRIDES.get(self.task, {}))
+            if self.method in PAPER_SIXTEEN_MINIBATCHES:
+                p.num_mini_batches = 16
         if self.preset == "quick" and get_method(self.method).needs_images:
             p.num_envs = 8  # vision on a CPU: a frozen ViT-S sees ~60 images/s at 112x112
         if self.num_envs is not None:
@@ -287,6 +304,9 @@ class Trainer:
         if state["task"] != self.config.task or state["method"] != self.config.method:
             raise ValueError(f"checkpoint {path} is for task {state['task']!r} / method {state['method']!r}, "
                              f"not {self.config.task!r} / {self.config.method!r}")
+        if state.get("policy_only"):
+            raise ValueError(f"checkpoint {path} holds only a policy (for `vtdex eval` / `view`); it cannot be "
+                             "resumed: resume from a full checkpoint (checkpoints/latest.pt of a training run)")
         try:
             self.alg.load(state["alg"], None, strict=True)
         except RuntimeError as err:
@@ -552,6 +572,28 @@ def load_checkpoint(path: str) -> dict:
         raise ValueError(f"{path} is not a vtdexmanip PPO checkpoint (missing format tag 'vtdexmanip-ppo-1')")
     state["env_state"] = from_plain(state.get("env_state"))  # numpy arrays were stored as tensors
     return state
+
+
+def policy_only_checkpoint(src: str, dst: str) -> str:
+    """Write the actor of checkpoint `src` alone to `dst` (what `vtdex eval` needs; no optimizer or sim state).
+
+    A policy-only checkpoint evaluates and renders like the full one but cannot be resumed.
+    """
+    state = load_checkpoint(src)
+    slim = {k: state[k] for k in ("format", "task", "method", "iteration", "hidden_dims") if k in state}
+    slim["alg"] = {"actor_state_dict": state["alg"]["actor_state_dict"]}
+    slim["policy_only"] = True
+    os.makedirs(os.path.dirname(os.path.abspath(dst)), exist_ok=True)
+    atomic_torch_save(slim, dst)
+    return dst
+
+
+def load_policy(alg, state: dict) -> None:
+    """Load the actor (and, when present, the critic and optimizer) of a checkpoint into `alg`."""
+    if state.get("policy_only"):
+        alg.load(state["alg"], {"actor": True}, strict=True)
+    else:
+        alg.load(state["alg"], None, strict=True)
 
 
 def run_config_from_dir(run_dir: str) -> RunConfig:

@@ -387,12 +387,12 @@ def render_rollout(task_name: str | None, out: str, steps: int, camera: str = "e
     policy = vec = None
     cfg, task_name, obj = run_view_setup(run_dir, task_name, obj)
     if run_dir is not None:
-        from ..rl.train import Trainer, load_checkpoint
+        from ..rl.train import Trainer, load_checkpoint, load_policy
 
         cfg.num_envs = 1
         cfg.objects = (obj,) if obj else None
         trainer = Trainer(cfg, quiet=True)
-        trainer.alg.load(load_checkpoint(run_dir)["alg"], None, strict=True)
+        load_policy(trainer.alg, load_checkpoint(run_dir))
         policy, vec, env = trainer.alg.get_policy(), trainer.vec, trainer.env
     else:
         env = VTDexEnv(make_task(task_name), EnvConfig(num_envs=1, objects=(obj,) if obj else None, nthread=1,

@@ -56,3 +56,18 @@ def test_paper_preset_follows_the_original_schedule_per_task():
     steps = {t: RunConfig(task=t, preset="paper").resolved_preset().iterations * 200 * 32
              for t in ("bottle_cap", "faucet", "table_reorient")}
     assert steps == {"bottle_cap": 16_000_000, "faucet": 13_440_000, "table_reorient": 32_640_000}
+
+
+def test_curves_write_csv_and_png(tmp_path):
+    from vtdexmanip.cli import main
+
+    run = tmp_path / "run"
+    tr_cfg = RunConfig(task="handover", method="base", num_envs=2, iterations=2, nthread=1, out=str(run))
+    from vtdexmanip.rl.train import train
+
+    train(tr_cfg, quiet=True)
+    assert main(["curves", str(run), "--out", str(tmp_path / "c")]) == 0
+    rows = (tmp_path / "c" / "handover_base.csv").read_text().splitlines()
+    assert rows[0].startswith("iteration,env_steps,success_rate") and len(rows) == 3
+    assert (tmp_path / "c" / "handover.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["curves", str(tmp_path), "--out", str(tmp_path / "d")]) == 2

@@ -223,6 +223,14 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def cmd_curves(args) -> int:
+    from .curves import write_curves
+
+    for path in write_curves(args.runs, args.out):
+        print(f"written: {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vtdex", description="visual-tactile dexterous manipulation benchmark")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -304,6 +312,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="folder for <task>.json and <task>.md (e.g. docs/calibration)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_calibrate)
+
+    p = sub.add_parser("curves", help="learning curves of runs: a CSV per run and a PNG per task")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    p.add_argument("--out", required=True, help="folder for <task>_<method>.csv and <task>.png")
+    p.set_defaults(func=cmd_curves)
 
     p = sub.add_parser("view", help="render a task scene to a PNG")
     p.add_argument("--task", default=None, help="default: the --run's task, else bottle_cap")

@@ -71,3 +71,14 @@ def test_curves_write_csv_and_png(tmp_path):
     assert rows[0].startswith("iteration,env_steps,success_rate") and len(rows) == 3
     assert (tmp_path / "c" / "handover.png").read_bytes()[:4] == b"\x89PNG"
     assert main(["curves", str(tmp_path), "--out", str(tmp_path / "d")]) == 2
+
+
+def test_torch_thread_defaults(monkeypatch):
+    from vtdexmanip.rl.train import torch_threads_for
+
+    monkeypatch.delenv("VTDEX_LEGACY_THREADS", raising=False)
+    assert torch_threads_for(RunConfig(method="t")) == 1
+    assert torch_threads_for(RunConfig(method="base", torch_threads=3)) == 3
+    assert torch_threads_for(RunConfig(method="v")) >= 1
+    monkeypatch.setenv("VTDEX_LEGACY_THREADS", "1")
+    assert torch_threads_for(RunConfig(method="t")) == 0

@@ -238,6 +238,18 @@ def rsl_train_cfg(preset: PPOPreset, method_name: str, groups: list[str] | None 
     }
 
 
+def torch_threads_for(config: "RunConfig") -> int:
+    """Torch intra-op threads of a run: `--torch-threads N`, else 1 for state / tactile methods (their small
+    MLPs gain little from a second thread and lose most when another process shares the cores; see
+    benchmarks/shared_cores.py) and all cores for image methods (encoders and ResNets do gain).
+    0 (no change) under VTDEX_LEGACY_THREADS=1."""
+    if config.torch_threads:
+        return int(config.torch_threads)
+    if os.environ.get("VTDEX_LEGACY_THREADS"):
+        return 0
+    return (os.cpu_count() or 1) if get_method(config.method).needs_images else 1
+
+
 class Trainer:
     """One PPO run: environment, rsl_rl algorithm, logging and checkpoints."""
 
@@ -245,8 +257,9 @@ class Trainer:
         self.config = config
         self.preset = config.resolved_preset()
         get_method(config.method)  # fail early on an unknown method
-        if config.torch_threads:
-            torch.set_num_threads(config.torch_threads)
+        threads = torch_threads_for(config)
+        if threads:
+            torch.set_num_threads(threads)
         self.run_dir = config.run_dir()
         self.ckpt_dir = os.path.join(self.run_dir, "checkpoints")
         os.makedirs(self.ckpt_dir, exist_ok=True)

@@ -12,8 +12,9 @@ import numpy as np
 import vtdexmanip  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 import mujoco
 from vtdexmanip.sim import hand
-from vtdexmanip.sim.render import make_renderer, render_task_image
+from vtdexmanip.sim.render import make_renderer
 from vtdexmanip.sim.scene import look_at_quat
+from vtdexmanip.view import render_task_image
 
 DOCS = os.path.join(os.path.dirname(__file__), "..", "docs")
 

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from vtdexmanip.models.methods import METHODS, get_method, method_table
+from vtdexmanip.models.encoders import method_table
+from vtdexmanip.models.methods import METHODS, get_method
 from vtdexmanip.rl.train import RunConfig, Trainer
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*RANDOM weights.*")

@@ -10,7 +10,7 @@ import pytest
 from vtdexmanip.cli import build_parser, _train_objects
 from vtdexmanip.rl.evaluate import evaluate
 from vtdexmanip.rl.train import RunConfig, train
-from vtdexmanip.sim.render import run_view_setup
+from vtdexmanip.view import run_view_setup
 
 
 def write_sphere_obj(path, radius, n_lat=8, n_lon=12):

@@ -506,3 +506,16 @@ def test_missing_weights_messages(tmp_path):
     (lone / "model.json").unlink()
     with pytest.raises(FileNotFoundError, match="JSON"):
         load_mae(pt)
+
+
+def test_default_weights_folder_follows_the_env_var(tmp_path, monkeypatch):
+    """A bare name is looked up under $VTDEX_WEIGHTS_DIR, the one root every loader shares."""
+    from vtdexmanip.models import checkpoints, vision
+
+    save_checkpoint(small("t"), tmp_path / "my-t" / "weights.pt")
+    monkeypatch.setenv("VTDEX_WEIGHTS_DIR", str(tmp_path))
+    assert checkpoints.weights_root() == tmp_path == vision.weights_root()
+    assert isinstance(load_mae("my-t"), TMAE)
+    monkeypatch.setenv("VTDEX_WEIGHTS_DIR", str(tmp_path / "elsewhere"))
+    with pytest.raises(FileNotFoundError, match="elsewhere"):
+        load_mae("my-t")

@@ -44,7 +44,7 @@ def cmd_tasks(args) -> int:
 
 
 def cmd_methods(args) -> int:
-    from .models.methods import method_table
+    from .models.encoders import method_table
 
     rows = method_table()
     if args.json:
@@ -191,7 +191,7 @@ def cmd_eval(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from .sim.render import render_rollout, render_task_image
+    from .view import render_rollout, render_task_image
 
     if args.steps:
         path = render_rollout(args.task, args.out, args.steps, camera=args.camera, obj=args.object,

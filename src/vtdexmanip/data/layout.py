@@ -23,7 +23,6 @@ import json
 import os
 import pickle
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
@@ -58,6 +57,7 @@ __all__ = [
 # Glove calibration: U = A * F**B + C   (U in volts, F in newtons)
 # --------------------------------------------------------------------------------------
 # The glove calibration lives with the tactile model; re-exported here for dataset code.
+from ..atomic import atomic_path, atomic_write_bytes  # noqa: E402
 from ..tactile import CAL_A, CAL_B, CAL_C, force_to_voltage, voltage_to_force  # noqa: E402
 
 
@@ -516,19 +516,6 @@ def scan_dataset(
 # --------------------------------------------------------------------------------------
 # Writer
 # --------------------------------------------------------------------------------------
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_raw_trajectory(
     root: str | os.PathLike,
     vid: str,
@@ -578,15 +565,15 @@ def write_raw_trajectory(
         if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
             raise ValueError(f"frame {i} must be an HxWx3 uint8 array, got {arr.dtype} {arr.shape}")
         out = vdir / f"{vid}_idx={i}.{ext}"
-        tmp = out.with_name(f".{out.name}.tmp")
-        Image.fromarray(arr).save(tmp, format="PNG" if ext == "png" else "JPEG", **({"quality": 95} if ext != "png" else {}))
-        os.replace(tmp, out)
+        with atomic_path(out) as tmp:
+            Image.fromarray(arr).save(tmp, format="PNG" if ext == "png" else "JPEG",
+                                      **({"quality": 95} if ext != "png" else {}))
 
     payload = [v.copy() for v in volts] if tactile_as_list else volts
-    _atomic_write_bytes(root / "tactile" / f"{vid}.pkl", pickle.dumps(payload, protocol=4))
+    atomic_write_bytes(root / "tactile" / f"{vid}.pkl", pickle.dumps(payload, protocol=4))
 
     record = {"id": vid, "class": str(cls), "class_id": int(class_id)}
     if extra:
         record.update(extra)
-    _atomic_write_bytes(root / "info" / f"{vid}.json", json.dumps([record], indent=1).encode("utf-8"))
+    atomic_write_bytes(root / "info" / f"{vid}.json", json.dumps([record], indent=1).encode("utf-8"))
     return vdir

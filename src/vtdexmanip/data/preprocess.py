@@ -45,7 +45,6 @@ import json
 import os
 import random
 import shutil
-import tempfile
 import uuid
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -54,6 +53,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset as _TorchDataset
 
+from ..atomic import atomic_write_text
+from ..constants import IMAGENET_MEAN, IMAGENET_STD
 from .layout import N_SENSORS, Trajectory, _check_image, _crop_job, force_to_voltage, scaled_center_crop, scan_dataset
 
 __all__ = [
@@ -75,8 +76,6 @@ __all__ = [
 
 FORMAT_NAME = "vtdexmanip-packed"
 FORMAT_VERSION = 1
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 _ARRAYS = ("images", "tactile", "voltage", "traj", "frame", "class_id")
 
 
@@ -158,17 +157,8 @@ def load_frame(path: str | os.PathLike, size: int = 240) -> np.ndarray:
 # Small file helpers
 # --------------------------------------------------------------------------------------
 def _atomic_write_json(path: Path, obj: Any) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(obj, fh, indent=1, sort_keys=True)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Our JSON layout (indent 1, sorted keys, no final newline), written atomically."""
+    atomic_write_text(path, json.dumps(obj, indent=1, sort_keys=True))
 
 
 def _fsync(path: Path) -> None:

@@ -20,10 +20,10 @@ import torch
 import torch.nn as nn
 from tensordict import TensorDict
 
-from .methods import Method, weights_root
+from ..constants import IMAGENET_MEAN, IMAGENET_STD
+from .checkpoints import weights_root
+from .methods import METHODS, Method
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 MAE_KINDS = {"vt_mae": "vt", "v_mae": "v", "t_mae": "t"}
 MAE_PUBLISHED = ("produce it with `vtdex pretrain --model {kind}` (encoder.pt in the output folder) or use the "
                  "released VTDexManip encoder (JSON config + .pt)")
@@ -60,6 +60,19 @@ def weights_status(method: Method) -> str:
         return "not needed"
     present = [n for n in names if _present(n)]
     return "present" if len(present) == len(names) else f"missing: {', '.join(n for n in names if n not in present)}"
+
+
+def method_table() -> list[dict]:
+    """`vtdex methods`: one row per method, with whether its weights are present."""
+    rows = []
+    for m in METHODS.values():
+        rows.append({
+            "method": m.name, "display": m.display, "modalities": list(m.modalities),
+            "vision_encoder": m.vision, "tactile_encoder": m.tactile, "pretrained": m.pretrained,
+            "joint_pretraining": m.joint_pretraining, "frozen": m.frozen, "feature_dim": m.feature_dim,
+            "needs_images": m.needs_images, "weights": weights_status(m),
+        })
+    return rows
 
 
 def load_mae_encoder(name: str, image_size: int, weights: dict[str, str] | None, random_weights: bool):

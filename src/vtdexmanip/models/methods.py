@@ -9,7 +9,6 @@ projections and Voltron's attention pooling) live in the policy (`rl/policy.py`)
 
 from __future__ import annotations
 
-import os
 from dataclasses import asdict, dataclass
 
 
@@ -121,23 +120,4 @@ def get_method(name: str) -> Method:
     raise ValueError(f"unknown method {name!r}; available methods: {', '.join(METHODS)}.{hint}")
 
 
-def weights_root() -> str:
-    return os.environ.get("VTDEX_WEIGHTS_DIR", os.path.join(os.path.expanduser("~"), ".cache", "vtdexmanip",
-                                                            "weights"))
-
-
-def method_table() -> list[dict]:
-    from .encoders import weights_status
-
-    rows = []
-    for m in METHODS.values():
-        rows.append({
-            "method": m.name, "display": m.display, "modalities": list(m.modalities),
-            "vision_encoder": m.vision, "tactile_encoder": m.tactile, "pretrained": m.pretrained,
-            "joint_pretraining": m.joint_pretraining, "frozen": m.frozen, "feature_dim": m.feature_dim,
-            "needs_images": m.needs_images, "weights": weights_status(m),
-        })
-    return rows
-
-
-__all__ = ["Method", "METHODS", "get_method", "method_table", "weights_root", "asdict"]
+__all__ = ["Method", "METHODS", "get_method", "asdict"]

@@ -94,7 +94,8 @@ torchvision file has none).
 from __future__ import annotations
 
 from ..atomic import atomic_torch_save
-from ..safe_load import read_torchscript_state_dict, safe_torch_load
+from ..constants import IMAGENET_MEAN, IMAGENET_STD
+from ..safe_load import read_torchscript_state_dict
 
 import math
 import os
@@ -109,6 +110,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .checkpoints import DEFAULT_WEIGHTS_ROOT, WEIGHTS_ENV, extract_state_dict, fmt_shape, mismatch_lines
+from .checkpoints import VISION_FORMAT as CHECKPOINT_FORMAT
+from .checkpoints import origin_namer, read_weights_file, weights_root
 from .vt_mae import Block, RMSNorm, SwishGLU, map_original_state_dict, sincos_2d
 
 __all__ = [
@@ -137,25 +141,14 @@ __all__ = [
     "save_backbone_weights",
 ]
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 
-WEIGHTS_ENV = "VTDEX_WEIGHTS_DIR"
-DEFAULT_WEIGHTS_ROOT = Path("~/.cache/vtdexmanip/weights")
-CHECKPOINT_FORMAT = "vtdexmanip.vision/v1"
 
 # Tokens of Voltron's "no language" input (distilbert-base-uncased ids, max length 20).
 _VOLTRON_N_LANG = 20
 _DISTILBERT_CLS_ID = 101
 _DISTILBERT_PAD_ID = 0
-
-
-def weights_root() -> Path:
-    """Root of the local weight store: ``$VTDEX_WEIGHTS_DIR`` or ``~/.cache/vtdexmanip/weights``."""
-    env = os.environ.get(WEIGHTS_ENV)
-    return Path(env).expanduser() if env else DEFAULT_WEIGHTS_ROOT.expanduser()
 
 
 def _pair(size: int | Sequence[int]) -> tuple[int, int]:
@@ -537,18 +530,8 @@ def distilbert_null_language(
 # Reading checkpoints
 # =====================================================================================
 
-_WRAPPERS = ("module.", "_orig_mod.")
 _CONTAINER_KEYS = ("state_dict", "model_state_dict", "model", "r3m")
-
-
-def _strip_wrappers(key: str) -> str:
-    changed = True
-    while changed:
-        changed = False
-        for prefix in _WRAPPERS:
-            if key.startswith(prefix):
-                key, changed = key[len(prefix) :], True
-    return key
+_fmt_shape = fmt_shape
 
 
 def _is_torchscript(path: Path) -> bool:
@@ -562,37 +545,13 @@ def _read_payload(path: Path) -> Any:
     """The file's contents, read without running code from it (weights-only, see ``safe_load``)."""
     if _is_torchscript(path):  # OpenAI's CLIP file: its tensors, never its code (no torch.jit.load)
         return read_torchscript_state_dict(path)
-    return safe_torch_load(path, "cpu", what="checkpoint")
-
-
-def _is_state_dict(obj: Any) -> bool:
-    return isinstance(obj, Mapping) and bool(obj) and all(isinstance(v, torch.Tensor) for v in obj.values())
+    return read_weights_file(path, "cpu")
 
 
 def _extract_state_dict(payload: Any, path: Path) -> dict[str, torch.Tensor]:
     """The state dict inside ``payload``: a plain one, one under a known container key, or the first
     state dict of a tuple/list (Voltron stores ``(model_state, optimizer_state)``)."""
-    if _is_state_dict(payload):
-        return {_strip_wrappers(k): v for k, v in payload.items()}
-    if isinstance(payload, (tuple, list)):
-        for item in payload:
-            if _is_state_dict(item):
-                return {_strip_wrappers(k): v for k, v in item.items()}
-    if isinstance(payload, Mapping):
-        for key in _CONTAINER_KEYS:
-            inner = payload.get(key)
-            if isinstance(inner, Mapping):
-                return _extract_state_dict(dict(inner), path)
-        found = sorted(str(k) for k in payload)[:8]
-        raise ValueError(
-            f"{path}: no state dict found (looked for a plain state dict or one under "
-            f"{', '.join(repr(k) for k in _CONTAINER_KEYS)}; top-level keys: {found})"
-        )
-    raise ValueError(f"{path}: no state dict found (the file holds a {type(payload).__name__})")
-
-
-def _fmt_shape(shape: Sequence[int]) -> str:
-    return str(tuple(int(s) for s in shape))
+    return extract_state_dict(payload, path, _CONTAINER_KEYS)
 
 
 def _guess_architecture(keys: Sequence[str]) -> str:
@@ -625,39 +584,16 @@ def _strict_check(
     counters filled in where the file has none) or raises ``ValueError``."""
     expected = encoder.state_dict()
     state, origin = dict(mapped.state), mapped.origin
-
-    def show(k: str) -> str:
-        return f"{origin[k]!r} (ours {k!r})" if origin.get(k, k) != k else repr(k)
-
+    show = origin_namer(origin)
     for k in expected:
         if k.endswith("num_batches_tracked") and k not in state:
             state[k] = torch.zeros_like(expected[k])
-    missing = [k for k in expected if k not in state]
     unexpected = [f"{show(k)} {_fmt_shape(v.shape)}" for k, v in state.items() if k not in expected]
     unexpected += [f"{k!r} {_fmt_shape(s)}" for k, s in mapped.unexpected]
-    shapes = [
-        (k, tuple(state[k].shape), tuple(expected[k].shape))
-        for k in expected
-        if k in state and tuple(state[k].shape) != tuple(expected[k].shape)
-    ]
-    if not (missing or unexpected or shapes):
+    problems = mismatch_lines(expected, state, unexpected, show, limit)
+    if not problems:
         return state
-    lines = [f"Checkpoint {path} does not match backbone {spec.name!r} ({spec.title}):"]
-    if shapes:
-        lines.append(
-            f"  {len(shapes)} shape mismatch(es), first: "
-            + "; ".join(
-                f"{show(k)} is {_fmt_shape(got)} in the file, expected {_fmt_shape(want)}"
-                for k, got, want in shapes[:limit]
-            )
-        )
-    if missing:
-        lines.append(
-            f"  {len(missing)} expected key(s) missing from the file, first: "
-            + ", ".join(f"{k!r} {_fmt_shape(expected[k].shape)}" for k in missing[:limit])
-        )
-    if unexpected:
-        lines.append(f"  {len(unexpected)} unexpected key(s) in the file, first: " + ", ".join(unexpected[:limit]))
+    lines = [f"Checkpoint {path} does not match backbone {spec.name!r} ({spec.title}):", *problems]
     file_keys = [origin.get(k, k) for k in mapped.state] + [k for k, _ in mapped.unexpected]
     lines.append(
         f"  The file looks like {_guess_architecture(file_keys)} checkpoint; expected {spec.title} "

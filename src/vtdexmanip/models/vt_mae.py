@@ -45,7 +45,6 @@ strict: any missing / unexpected key or wrong shape raises ``ValueError`` naming
 from __future__ import annotations
 
 from ..atomic import atomic_torch_save
-from ..safe_load import safe_torch_load
 
 import json
 import math
@@ -58,6 +57,12 @@ from typing import Any, ClassVar, Mapping, Sequence
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+from .checkpoints import DEFAULT_WEIGHTS_ROOT as DEFAULT_WEIGHTS_DIR
+from .checkpoints import MAE_FORMAT as CHECKPOINT_FORMAT
+from .checkpoints import extract_state_dict, fmt_shape, mismatch_lines, origin_namer, read_weights_file
+from .checkpoints import strip_wrappers as _strip_wrappers
+from .checkpoints import weights_root
 
 __all__ = [
     "RMSNorm",
@@ -886,17 +891,6 @@ ORIGINAL_KEY_MAP: tuple[tuple[str, str], ...] = (
 ORIGINAL_FIXED_BUFFERS: frozenset[str] = frozenset({"encoder_pe", "decoder_pe", "encoder_pe_tac", "decoder_pe_tac"})
 
 _COMPILED_KEY_MAP = tuple((re.compile(p), r) for p, r in ORIGINAL_KEY_MAP)
-_WRAPPER_PREFIXES = ("module.", "_orig_mod.")
-
-
-def _strip_wrappers(key: str) -> str:
-    changed = True
-    while changed:
-        changed = False
-        for prefix in _WRAPPER_PREFIXES:
-            if key.startswith(prefix):
-                key, changed = key[len(prefix) :], True
-    return key
 
 
 def map_original_state_dict(
@@ -997,8 +991,6 @@ def config_from_original_json(cfg: Mapping[str, Any], source: str | os.PathLike 
 # Saving / loading
 # =====================================================================================
 
-CHECKPOINT_FORMAT = "vtdexmanip.mae/v1"
-DEFAULT_WEIGHTS_DIR = Path("~/.cache/vtdexmanip/weights")
 _CKPT_SUFFIXES = (".pt", ".pth", ".ckpt")
 
 
@@ -1116,25 +1108,8 @@ def _resolve_weight_files(
     return path, json_path
 
 
-def _torch_load(path: Path, map_location: Any) -> Any:
-    """Weights-only loading (``safe_load``): pickled code or objects are refused, nothing runs."""
-    return safe_torch_load(path, map_location, what="checkpoint")
-
-
 def _extract_state_dict(payload: Any, path: Path) -> dict[str, torch.Tensor]:
-    if isinstance(payload, Mapping) and "model_state_dict" in payload:
-        state = payload["model_state_dict"]
-    elif isinstance(payload, Mapping) and payload and all(isinstance(v, torch.Tensor) for v in payload.values()):
-        state = payload  # a bare state dict
-    else:
-        keys = sorted(payload)[:8] if isinstance(payload, Mapping) else type(payload).__name__
-        raise ValueError(f"{path}: no 'model_state_dict' in the checkpoint (top level: {keys})")
-    if not isinstance(state, Mapping):
-        raise ValueError(f"{path}: 'model_state_dict' is a {type(state).__name__}, not a dict")
-    bad = [k for k, v in state.items() if not isinstance(v, torch.Tensor)]
-    if bad:
-        raise ValueError(f"{path}: state dict entries that are not tensors: {bad[:5]}")
-    return dict(state)
+    return extract_state_dict(payload, path, ("model_state_dict",))
 
 
 def _guess_kind(keys: Sequence[str]) -> str:
@@ -1143,10 +1118,6 @@ def _guess_kind(keys: Sequence[str]) -> str:
     return {(True, True): "vt (VTMAE)", (True, False): "v (VMAE)", (False, True): "t (TMAE)"}.get(
         (img, tac), "unknown"
     )
-
-
-def _fmt_shape(shape: Sequence[int]) -> str:
-    return "(" + ", ".join(str(s) for s in shape) + ")"
 
 
 def _strict_load(
@@ -1158,20 +1129,11 @@ def _strict_load(
     limit: int = 5,
 ) -> None:
     """``load_state_dict(strict=True)`` with an error that names the file, keys and shapes."""
-    origin = origin or {}
     expected = model.state_dict()
-
-    def show(k: str) -> str:
-        return f"{origin[k]!r} (ours {k!r})" if k in origin and origin[k] != k else repr(k)
-
-    missing = [k for k in expected if k not in state]
+    show = origin_namer(origin or {})
     unexpected = [show(k) for k in state if k not in expected] + [repr(k) for k in unknown]
-    shapes = [
-        (k, tuple(state[k].shape), tuple(expected[k].shape))
-        for k in expected
-        if k in state and tuple(state[k].shape) != tuple(expected[k].shape)
-    ]
-    if not (missing or unexpected or shapes):
+    problems = mismatch_lines(expected, state, unexpected, show, limit)
+    if not problems:
         model.load_state_dict(state, strict=True)
         return
 
@@ -1179,21 +1141,9 @@ def _strict_load(
     lines = [
         f"Checkpoint {path} does not match {type(model).__name__} "
         f"(encoder {cfg.encoder_depth}×{cfg.encoder_dim}/{cfg.encoder_heads} heads, "
-        f"decoder {cfg.decoder_depth}×{cfg.decoder_dim}/{cfg.decoder_heads} heads):"
+        f"decoder {cfg.decoder_depth}×{cfg.decoder_dim}/{cfg.decoder_heads} heads):",
+        *problems,
     ]
-    if shapes:
-        lines.append(
-            f"  {len(shapes)} shape mismatch(es), first: "
-            + "; ".join(f"{show(k)} is {_fmt_shape(got)} in the file, expected {_fmt_shape(want)}"
-                        for k, got, want in shapes[:limit])
-        )
-    if missing:
-        lines.append(
-            f"  {len(missing)} expected key(s) missing from the file, first: "
-            + ", ".join(f"{k!r} {_fmt_shape(expected[k].shape)}" for k in missing[:limit])
-        )
-    if unexpected:
-        lines.append(f"  {len(unexpected)} unexpected key(s) in the file, first: " + ", ".join(unexpected[:limit]))
     lines.append(
         f"  The file looks like a {_guess_kind(list(state) + list(unknown))} model; "
         f"expected {model.kind} ({type(model).__name__})."
@@ -1218,7 +1168,7 @@ def _check_fixed_buffers(model: _MAEBase, stored: Mapping[str, torch.Tensor], pa
         if tuple(got.shape) != tuple(ours.shape):
             raise ValueError(
                 f"Checkpoint {path} does not match {type(model).__name__}: {name!r} is "
-                f"{_fmt_shape(got.shape)} in the file, expected {_fmt_shape(ours.shape)} "
+                f"{fmt_shape(got.shape)} in the file, expected {fmt_shape(ours.shape)} "
                 f"(image size / patch size / width / tactile count differ)"
             )
         if not torch.allclose(got.float().cpu(), ours.float().cpu(), atol=1e-4, rtol=0):
@@ -1244,7 +1194,7 @@ def load_mae(
     next to it: same stem, ``model_config.json`` here or one folder up, or the only ``.json``); an
     original ``.json`` (its ``.pt`` is the same-stem file or the only checkpoint in the folder); a
     directory holding either; a ``(json, pt)`` pair; or a bare name looked up in ``weights_dir``
-    (default ``~/.cache/vtdexmanip/weights/<name>/``). ``config_path`` forces the JSON.
+    (default ``$VTDEX_WEIGHTS_DIR/<name>/``, else ``~/.cache/vtdexmanip/weights/<name>/``). ``config_path`` forces the JSON.
 
     The model is returned in eval mode (``freeze=True`` also turns off gradients). With
     ``return_payload=True`` the loaded checkpoint dict (minus the state dict) is returned as well.
@@ -1252,9 +1202,9 @@ def load_mae(
     Raises ``FileNotFoundError`` when no weights are found and ``ValueError`` when the file does not
     fit the architecture (missing / unexpected keys, wrong shapes, unreadable config).
     """
-    wdir = Path(weights_dir).expanduser() if weights_dir is not None else DEFAULT_WEIGHTS_DIR.expanduser()
+    wdir = Path(weights_dir).expanduser() if weights_dir is not None else weights_root()
     ckpt_path, json_path = _resolve_weight_files(source, config_path, wdir)
-    payload = _torch_load(ckpt_path, map_location)
+    payload = read_weights_file(ckpt_path, map_location)
 
     ours = isinstance(payload, Mapping) and isinstance(payload.get("config"), Mapping) and "kind" in payload["config"]
     if ours:

@@ -437,7 +437,7 @@ def reconstruction_figure(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from ..data.preprocess import IMAGENET_MEAN, IMAGENET_STD
+    from ..constants import IMAGENET_MEAN, IMAGENET_STD
 
     was_training = model.training
     model.eval()

@@ -22,6 +22,8 @@ import torch.nn as nn
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 
+from ..constants import IMAGENET_MEAN, IMAGENET_STD
+
 EMB_DIM = 128
 FEATURE_GROUPS = ("vt_feat", "vis_feat", "tac_feat")
 
@@ -53,8 +55,8 @@ class ScratchResNet(nn.Module):
         net.fc = nn.Identity()
         self.net = net
         self.proj = nn.Linear(512, out_dim)
-        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         x = (images.permute(0, 3, 1, 2).float() / 255.0 - self.mean) / self.std

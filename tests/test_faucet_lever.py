@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from vtdexmanip.sim import scene
-from vtdexmanip.sim.faucets import SEEN_FAUCETS
+from vtdexmanip.sim.objects.faucets import SEEN_FAUCETS
 from vtdexmanip.sim.hand import PAD_NAMES, hand_names
 from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
 from vtdexmanip.tasks.faucet import FaucetConfig, FaucetTask, angle_term, tip_height_term, velocity_term

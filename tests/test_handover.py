@@ -7,8 +7,9 @@ import pytest
 from vtdexmanip.rl.train import policy_groups  # before any EGL context: importing tensordict after one segfaults
 from vtdexmanip.sim.hand import PAD_NAMES, hand_names
 from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
-from vtdexmanip.tasks.handover import (GOAL_GROUP, NUM_SLOTS, PRIVILEGED_DIM, SEEN_OBJECTS, UNSEEN_OBJECTS,
-                                       HandoverTask, goal_reward, quat_about, rotation_distance)
+from vtdexmanip.sim.objects.handover import NUM_SLOTS, SEEN_OBJECTS, UNSEEN_OBJECTS
+from vtdexmanip.sim.quat import rotation_distance
+from vtdexmanip.tasks.handover import GOAL_GROUP, PRIVILEGED_DIM, HandoverTask, goal_reward, quat_about
 
 ALL = tuple(o.name for o in SEEN_OBJECTS + UNSEEN_OBJECTS)
 

@@ -46,8 +46,6 @@ TOP_LEVEL = {
 }
 SUBPACKAGES = {"sim", "tasks", "models", "data", "rl", "pretrain"}
 # Inside tasks/, a task module may only use these (never a sibling task).
-_TODO_SIBLINGS = {("vtdexmanip.tasks.lever", "vtdexmanip.tasks.faucet"),
-                  ("vtdexmanip.tasks.inhand_reorient", "vtdexmanip.tasks.table_reorient")}
 MODEL_ORDER = ["vtdexmanip.models", "vtdexmanip.models.methods", "vtdexmanip.models.checkpoints",
                "vtdexmanip.models.vt_mae", "vtdexmanip.models.vision", "vtdexmanip.models.encoders"]
 TASK_SHARED = {"vtdexmanip.tasks", "vtdexmanip.tasks.base", "vtdexmanip.tasks.common", "vtdexmanip.tasks.registry"}
@@ -119,7 +117,7 @@ def layer_violations(modules) -> list[str]:
             if theirs != mine and theirs not in ALLOWED[mine]:
                 bad.append(f"{name} ({mine}) imports {dep} ({theirs})")
             if mine == "tasks" and name.startswith("vtdexmanip.tasks.") and dep.startswith("vtdexmanip.tasks") \
-                    and dep not in TASK_SHARED and dep != name and (name, dep) not in _TODO_SIBLINGS:
+                    and dep not in TASK_SHARED and dep != name:
                 bad.append(f"{name} imports the sibling task {dep}")
             if mine == "models" and theirs == "models" and dep != "vtdexmanip.models":
                 assert name in MODEL_ORDER and dep in MODEL_ORDER, f"{name} / {dep}: add to MODEL_ORDER"
@@ -155,6 +153,8 @@ def test_every_module_has_a_layer_and_imports_none_above_it():
     ("vtdexmanip.tasks.handover", "from .table_reorient import rotation_distance\n",
      "vtdexmanip.tasks.table_reorient"),
     ("vtdexmanip.tasks.bottle_cap", "def f():\n    from . import faucet\n", "vtdexmanip.tasks.faucet"),
+    ("vtdexmanip.tasks.lever", "from .faucet import mount_homes\n", "vtdexmanip.tasks.faucet"),
+    ("vtdexmanip.tasks.inhand_reorient", "from .table_reorient import yaw_quat\n", "vtdexmanip.tasks.table_reorient"),
 ])
 def test_a_bad_import_is_caught(module, source, culprit):
     is_package = False

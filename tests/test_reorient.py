@@ -7,13 +7,8 @@ import pytest
 from vtdexmanip.sim.hand import PAD_NAMES
 from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
 from vtdexmanip.tasks.inhand_reorient import InHandReorientTask, twist_angle, wrap_angle, yaw_term
-from vtdexmanip.tasks.table_reorient import (
-    TableReorientTask,
-    quat_mul,
-    rotation_distance,
-    tilt_cos,
-    yaw_quat,
-)
+from vtdexmanip.sim.quat import quat_mul, rotation_distance, tilt_cos, yaw_quat
+from vtdexmanip.tasks.table_reorient import TableReorientTask
 
 TASKS = (TableReorientTask, InHandReorientTask)
 PALM_PADS = [PAD_NAMES.index(n) for n in PAD_NAMES if n.startswith(("knuckle_", "palm"))]

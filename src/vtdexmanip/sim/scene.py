@@ -92,3 +92,45 @@ def palm_down_mount(knuckle_xy, palm_surface_z: float) -> tuple[np.ndarray, np.n
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, rot.flatten())
     return pos, quat
+
+
+def z_to(direction) -> list[float]:
+    """Quaternion (w, x, y, z) turning the local z axis onto `direction`."""
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    quat = np.zeros(4)
+    mujoco.mju_quatZ2Vec(quat, d)
+    return quat.tolist()
+
+
+# -- hidden geom slots -------------------------------------------------------------------------------
+# Objects of one family compile to models of one layout only if they have the same geoms; an object that
+# needs fewer fills the rest with hidden slots: tiny, massless, invisible, colliding with nothing.
+HIDDEN_SIZE = 1e-4
+HIDDEN_GROUP = 3
+"""Geom group of hidden slots: not drawn by the renderer's default groups (0, 1, 2)."""
+HIDDEN_COLLISION_BIT = 1 << 3
+"""Collision bit of hidden geom slots. MuJoCo leaves geoms with contype = conaffinity = 0 out of a
+body's bounding-volume tree, which changes the model's layout; a bit no other geom uses keeps them
+in the tree while nothing can collide with them (hidden geoms share that bit only with each other, and
+those of one object sit in one body or in bodies whose contacts the task excludes)."""
+
+
+def hide_geom(geom: mujoco.MjsGeom, size=(HIDDEN_SIZE, HIDDEN_SIZE, HIDDEN_SIZE), contype: int = HIDDEN_COLLISION_BIT,
+              conaffinity: int | None = None, group: int = HIDDEN_GROUP) -> mujoco.MjsGeom:
+    """Make `geom` an inert slot: `size`, no mass, invisible, in `group`, colliding on `contype` /
+    `conaffinity` (default: the same bit) only. Returns the geom."""
+    geom.size = list(size)
+    geom.contype = contype
+    geom.conaffinity = contype if conaffinity is None else conaffinity
+    geom.mass = 0.0
+    geom.density = 0.0
+    geom.rgba = [0, 0, 0, 0]
+    geom.group = group
+    return geom
+
+
+def add_hidden_sphere(body: mujoco.MjsBody, name: str, radius: float = 0.001, **hide) -> mujoco.MjsGeom:
+    """A hidden slot as a `radius` sphere on `body` (see `hide_geom` for the other arguments)."""
+    geom = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE)
+    return hide_geom(geom, size=(radius, 0, 0), **hide)

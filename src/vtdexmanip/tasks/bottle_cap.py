@@ -18,9 +18,10 @@ import numpy as np
 
 from ..sim import scene
 from ..sim.hand import PAD_NAMES, attach_hand, hand_names
-from ..sim.objects import Bottle, bottles
+from ..sim.objects.bottles import Bottle, bottles
 from ..sim.user_bottles import UserBottle, load_user_bottle
 from .base import EnvConfig, Task, VTDexEnv
+from .common import angle_term, tip_height_term
 
 
 @dataclass
@@ -165,10 +166,6 @@ class BottleCapTask(Task):
         ], axis=1)
 
 
-def angle_term(theta: np.ndarray, cap: float = 7.0) -> np.ndarray:
-    return np.minimum(theta, cap)
-
-
 def velocity_term(dtheta: np.ndarray, pads_on_cap: np.ndarray, clip: float = 10.0, gate: bool = True) -> np.ndarray:
     """Clamped cap velocity; positive values count only while at least one pad touches the cap."""
     v = np.clip(dtheta, -clip, clip)
@@ -176,10 +173,6 @@ def velocity_term(dtheta: np.ndarray, pads_on_cap: np.ndarray, clip: float = 10.
         touching = pads_on_cap.any(axis=1)
         v = np.where((v > 0) & ~touching, 0.0, v)
     return v
-
-
-def tip_height_term(tip_z: np.ndarray, target_z: np.ndarray) -> np.ndarray:
-    return np.exp(-10.0 * np.sum(np.abs(target_z[:, None] - tip_z), axis=1))
 
 
 __all__ = ["BottleCapConfig", "BottleCapTask", "angle_term", "velocity_term", "tip_height_term", "hand_names"]

@@ -21,20 +21,15 @@ import mujoco
 import numpy as np
 
 from ..sim import scene
-from ..sim.faucets import NUM_ARMS, SEEN_FAUCETS, Faucet, faucets
 from ..sim.hand import PAD_NAMES, attach_hand, hand_names
+from ..sim.objects.faucets import NUM_ARMS, SEEN_FAUCETS, Faucet, faucets
+from ..sim.quat import quat_rotate_inverse
 from .base import EnvConfig, Task, VTDexEnv
+from .common import angle_term, mount_homes, place_hands, tip_height_term
 
 CYLINDER = mujoco.mjtGeom.mjGEOM_CYLINDER
 CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
 BOX = mujoco.mjtGeom.mjGEOM_BOX
-HIDDEN_SIZE = 1e-4
-HIDDEN_GROUP = 3  # not drawn by the renderer's default groups (0, 1, 2)
-HIDDEN_COLLISION_BIT = 1 << 3
-"""Collision bit of hidden geom slots. MuJoCo leaves geoms with contype = conaffinity = 0 out of a
-body's bounding-volume tree, which changes the model's layout; a bit no other geom uses keeps them
-in the tree while nothing can collide with them (hidden geoms share that bit only with each other, and
-those of one object sit in one body or in bodies whose contacts the task excludes)."""
 
 
 @dataclass
@@ -68,41 +63,6 @@ class FaucetConfig:
     hand_root_noise: float = 0.01
 
 
-# -- small geometry helpers (shared with the lever task) --------------------------------------------------
-def z_to(direction) -> list[float]:
-    """Quaternion (w, x, y, z) turning the local z axis onto `direction`."""
-    d = np.asarray(direction, dtype=float)
-    d = d / np.linalg.norm(d)
-    quat = np.zeros(4)
-    mujoco.mju_quatZ2Vec(quat, d)
-    return quat.tolist()
-
-
-def hide(geom: mujoco.MjsGeom) -> None:
-    """Make an unused geom slot inert: tiny, massless, no collisions, not drawn."""
-    geom.size = [HIDDEN_SIZE, HIDDEN_SIZE, HIDDEN_SIZE]
-    geom.contype = HIDDEN_COLLISION_BIT
-    geom.conaffinity = HIDDEN_COLLISION_BIT
-    geom.mass = 0.0
-    geom.density = 0.0
-    geom.rgba = [0, 0, 0, 0]
-    geom.group = HIDDEN_GROUP
-
-
-def quat_rotate_inverse(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
-    """Rotate (..., 3) vectors by the inverse of (..., 4) unit quaternions (w, x, y, z): world -> body frame."""
-    w, u = quat[..., :1], -quat[..., 1:]
-    t = 2.0 * np.cross(u, vec)
-    return vec + w * t + np.cross(u, t)
-
-
-def quat_rotate(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
-    """Rotate (..., 3) vectors by (..., 4) unit quaternions (w, x, y, z): body -> world frame."""
-    w, u = quat[..., :1], quat[..., 1:]
-    t = 2.0 * np.cross(u, vec)
-    return vec + w * t + np.cross(u, t)
-
-
 @dataclass(frozen=True)
 class UserFaucet:
     """A faucet whose handle is a user mesh / MJCF object (see `FaucetTask.user_object`).
@@ -132,27 +92,6 @@ class UserFaucet:
     @property
     def handle_top(self) -> float:
         return self.tap.column_height + 2.0 * self.half_height
-
-
-def mount_homes(env: VTDexEnv) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per-env home pose (pos (N, 3), quat (N, 4)) of each hand's mocap mount, read from each env's own model.
-
-    The hand's height follows the object, so the mounts differ between objects; `VTDexEnv` resets
-    every mount to the first model's pose, and `place_hands` puts each env's hand back over its object.
-    """
-    out = {}
-    for prefix in env.mocap_ids:
-        pos = np.array([m.body(prefix + "mount").pos for m in env.object_models])
-        quat = np.array([m.body(prefix + "mount").quat for m in env.object_models])
-        out[prefix] = (pos[env.object_index], quat[env.object_index])
-    return out
-
-
-def place_hands(env: VTDexEnv, ids: np.ndarray, homes: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
-    for prefix, mocap in env.mocap_ids.items():
-        pos, quat = homes[prefix]
-        env.sim.mocap_pos[ids, mocap] = pos[ids]
-        env.sim.mocap_quat[ids, mocap] = quat[ids]
 
 
 class FaucetTask(Task):
@@ -218,7 +157,7 @@ class FaucetTask(Task):
                      pos=[0, 0, f.column_height - bonnet_h / 2], rgba=rgba, friction=friction)
         d = np.array([math.cos(f.spout_angle), math.sin(f.spout_angle), 0.0])
         tap.add_geom(name="faucet_spout", type=CAPSULE, size=[f.spout_radius, f.spout_length / 2, 0],
-                     pos=(d * f.spout_length / 2 + [0, 0, f.spout_height]).tolist(), quat=z_to(d), rgba=rgba,
+                     pos=(d * f.spout_length / 2 + [0, 0, f.spout_height]).tolist(), quat=scene.z_to(d), rgba=rgba,
                      friction=friction)
         tip = d * f.spout_length + [0, 0, f.spout_height - f.outlet_length / 2]
         tap.add_geom(name="faucet_outlet", type=CYLINDER, size=[0.8 * f.spout_radius, f.outlet_length / 2, 0],
@@ -257,10 +196,10 @@ class FaucetTask(Task):
             a = f.arm_phase + i * math.pi / 2
             d = np.array([math.cos(a), math.sin(a), 0.0])
             geom = handle.add_geom(name=f"handle_arm{i}", type=CAPSULE, size=[f.arm_radius, arm_half, 0],
-                                   pos=(d * (r0 + arm_half) + [0, 0, f.arm_z]).tolist(), quat=z_to(d), rgba=rgba,
+                                   pos=(d * (r0 + arm_half) + [0, 0, f.arm_z]).tolist(), quat=scene.z_to(d), rgba=rgba,
                                    mass=f.handle_mass * arm_vol / total, condim=4, friction=friction)
             if i >= f.num_arms:
-                hide(geom)
+                scene.hide_geom(geom)
                 geom.pos = [0, 0, f.hub_height / 2]
         # a visual stripe along arm 0 so a camera can see the handle turn
         d = np.array([math.cos(f.arm_phase), math.sin(f.arm_phase), 0.0])
@@ -339,19 +278,9 @@ class FaucetTask(Task):
         ], axis=1)
 
 
-def angle_term(theta: np.ndarray, cap: float = 7.0) -> np.ndarray:
-    return np.minimum(theta, cap)
-
-
 def velocity_term(dtheta: np.ndarray, clip: float = 10.0) -> np.ndarray:
     """Clamped handle velocity (no touch gate in this task)."""
     return np.clip(dtheta, -clip, clip)
 
 
-def tip_height_term(tip_z: np.ndarray, target_z: np.ndarray) -> np.ndarray:
-    """exp(-10 * sum over the five tips of |target_z - tip_z|); tip_z (N, 5), target_z (N,)."""
-    return np.exp(-10.0 * np.sum(np.abs(target_z[:, None] - tip_z), axis=1))
-
-
-__all__ = ["FaucetConfig", "FaucetTask", "UserFaucet", "mount_homes", "place_hands", "angle_term", "velocity_term",
-           "tip_height_term"]
+__all__ = ["FaucetConfig", "FaucetTask", "UserFaucet", "angle_term", "velocity_term", "tip_height_term"]

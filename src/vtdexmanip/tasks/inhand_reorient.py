@@ -54,7 +54,7 @@ third of the objects. We therefore use the lower half of the paper's range, 0.5 
 (`MASS_RANGE`), spread over the objects in the order of their real masses;
 `InHandReorientConfig.mass_scale` rescales them.
 
-Objects are the table task's family (`table_reorient.ShapeObject`), scaled so that their
+Objects are the table task's family (`sim.objects.shapes.ShapeObject`), scaled so that their
 largest extent is at most 7 cm (they must fit on a 9 x 10 cm palm), with the same seen /
 unseen split and the same fixed geom layout.
 """
@@ -70,26 +70,12 @@ import numpy as np
 
 from ..sim import scene
 from ..sim.hand import attach_hand
+from ..sim.objects.shapes import OBJECT_FRICTION, ShapeObject, add_object_body, shape_objects
+from ..sim.quat import quat_conj, quat_mul, tilt_cos, yaw_quat
 from ..sim.user_objects import UserObject, load_user_object
 from .base import EnvConfig, Task, VTDexEnv
-from .table_reorient import (
-    FreeObjectState,
-    OBJECT_FRICTION,
-    PALM_CENTER,
-    ShapeObject,
-    _mount,
-    action_term,
-    add_object_body,
-    distance_term,
-    quat_conj,
-    quat_mul,
-    shape_objects,
-    spin_term,
-    tilt_cos,
-    tip_height_term,
-    world_angular_velocity,
-    yaw_quat,
-)
+from .common import (PALM_CENTER, FreeObjectState, action_term, distance_term, mount_pose, spin_term,
+                     tip_height_term)
 
 PALM_UP_ROT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # fingers +x, thumb -y, palm +z
 PALM_HEIGHT = 0.6
@@ -126,7 +112,7 @@ def inhand_objects(split: str, max_size: float = MAX_SIZE, mass_range: tuple[flo
     return tuple(out)
 
 
-# -- reward terms (shared ones are in table_reorient) -------------------------------------------------------
+# -- reward terms (shared ones are in tasks/common.py) -------------------------------------------------------
 def yaw_term(psi: np.ndarray, mode: str = "signed", cap: float = math.pi) -> np.ndarray:
     """The yaw progress reward: clamp(psi, -cap, cap) ("signed") or min(|psi|, cap) ("abs")."""
     psi = np.asarray(psi, dtype=float)
@@ -204,7 +190,7 @@ class InHandReorientTask(FreeObjectState, Task):
 
     def mount_pose(self) -> tuple[np.ndarray, np.ndarray]:
         local = PALM_CENTER + np.array([0.0, 0.0, self.config.object_offset])
-        return _mount(PALM_UP_ROT, local, self.palm_point())
+        return mount_pose(PALM_UP_ROT, local, self.palm_point())
 
     def object_start(self, obj) -> np.ndarray:
         return self.palm_point() + [0.0, 0.0, PAD_PROUD + self.config.start_gap + float(obj.half_extents[2])]

@@ -1,13 +1,10 @@
-"""Procedural object families and their seen (training) / unseen (test) splits.
-
-Every object of a family shares one kinematic structure and differs only in sizes and
-colours, so all of them compile from one spec template into models of the same layout
-(one `mujoco.batch.Batch` can then run a different object in every simulation).
-"""
+"""The bottles of the BottleCap task (seen / unseen): a body welded to the table and a cap on a hinge."""
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+
+from . import split_of
 
 
 @dataclass(frozen=True)
@@ -81,11 +78,7 @@ UNSEEN_BOTTLES: tuple[Bottle, ...] = (
 
 def bottles(split: str) -> tuple[Bottle, ...]:
     """The named bottle set of a split: "seen" or "unseen"."""
-    if split == "seen":
-        return SEEN_BOTTLES
-    if split == "unseen":
-        return UNSEEN_BOTTLES
-    raise ValueError(f"unknown split {split!r}; use 'seen' or 'unseen'")
+    return split_of(SEEN_BOTTLES, UNSEEN_BOTTLES, split)
 
 
 for _bottle in SEEN_BOTTLES + UNSEEN_BOTTLES:

@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, replace
 
+from . import split_of
+
 HANDLE_TYPES = ("lever", "cross", "knob")
 NUM_ARMS = 4
 UNSEEN_SCALES = (0.9, 1.1)
@@ -127,11 +129,7 @@ UNSEEN_FAUCETS: tuple[Faucet, ...] = tuple(f.scaled(s) for f in SEEN_FAUCETS for
 
 def faucets(split: str) -> tuple[Faucet, ...]:
     """The named faucet set of a split: "seen" (5) or "unseen" (10: each seen one scaled by 0.9 and 1.1)."""
-    if split == "seen":
-        return SEEN_FAUCETS
-    if split == "unseen":
-        return UNSEEN_FAUCETS
-    raise ValueError(f"unknown split {split!r}; use 'seen' or 'unseen'")
+    return split_of(SEEN_FAUCETS, UNSEEN_FAUCETS, split)
 
 
 for _faucet in SEEN_FAUCETS + UNSEEN_FAUCETS:

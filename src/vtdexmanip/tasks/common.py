@@ -1,0 +1,94 @@
+"""Pieces several tasks share: per-object hand mounts, free-object state, hand-frame facts and the
+reward terms that more than one task uses. Tasks import this module and `base`, never each other."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from ..sim.quat import quat_rotate
+from .base import VTDexEnv
+
+# Palm-frame facts from the hand model (mount frame, metres): the palm's collision box spans
+# x in [-0.043, 0.043], z in [0.279, 0.377]; its palmar face is at y = -0.0011 (the pads stand
+# 3 mm proud of it). The knuckle line (index/middle) is at z = 0.387.
+PALM_FACE_Y = -0.0011
+PALM_CENTER = np.array([0.0, PALM_FACE_Y, 0.33])
+KNUCKLE_MID = np.array([0.022, PALM_FACE_Y, 0.387])
+
+
+def mount_pose(rot: np.ndarray, local_point: np.ndarray, world_point) -> tuple[np.ndarray, np.ndarray]:
+    """Mount pose that puts the hand-frame point `local_point` at `world_point` with orientation `rot`."""
+    pos = np.asarray(world_point, dtype=float) - rot @ local_point
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rot.flatten())
+    return pos, quat
+
+
+def mount_homes(env: VTDexEnv) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per-env home pose (pos (N, 3), quat (N, 4)) of each hand's mocap mount, read from each env's own model.
+
+    The hand's height follows the object, so the mounts differ between objects; `VTDexEnv` resets
+    every mount to the first model's pose, and `place_hands` puts each env's hand back over its object.
+    """
+    out = {}
+    for prefix in env.mocap_ids:
+        pos = np.array([m.body(prefix + "mount").pos for m in env.object_models])
+        quat = np.array([m.body(prefix + "mount").quat for m in env.object_models])
+        out[prefix] = (pos[env.object_index], quat[env.object_index])
+    return out
+
+
+def place_hands(env: VTDexEnv, ids: np.ndarray, homes: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    for prefix, mocap in env.mocap_ids.items():
+        pos, quat = homes[prefix]
+        env.sim.mocap_pos[ids, mocap] = pos[ids]
+        env.sim.mocap_quat[ids, mocap] = quat[ids]
+
+
+def world_angular_velocity(q: np.ndarray, qvel_rot: np.ndarray) -> np.ndarray:
+    """A free joint's angular velocity is in the body frame; this rotates it into the world frame."""
+    return quat_rotate(q, qvel_rot)
+
+
+class FreeObjectState:
+    """State accessors of a task whose object sits on a free joint (``obj_q`` / ``obj_d`` addresses, ``goal_pos``)."""
+
+    def object_pos(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qpos[:, self.obj_q:self.obj_q + 3]
+
+    def object_quat(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qpos[:, self.obj_q + 3:self.obj_q + 7]
+
+    def object_linvel(self, env: VTDexEnv) -> np.ndarray:
+        return env.sim.qvel[:, self.obj_d:self.obj_d + 3]
+
+    def object_angvel(self, env: VTDexEnv) -> np.ndarray:
+        """World-frame angular velocity (N, 3)."""
+        return world_angular_velocity(self.object_quat(env), env.sim.qvel[:, self.obj_d + 3:self.obj_d + 6])
+
+    def xy_distance(self, env: VTDexEnv) -> np.ndarray:
+        return np.linalg.norm(self.object_pos(env)[:, :2] - self.goal_pos[:, :2], axis=1)
+
+
+# -- reward terms used by more than one task --------------------------------------------------------------
+def angle_term(theta: np.ndarray, cap: float = 7.0) -> np.ndarray:
+    """Joint angle capped at `cap` (BottleCap's cap, Faucet's handle)."""
+    return np.minimum(theta, cap)
+
+
+def tip_height_term(tip_z: np.ndarray, target_z: np.ndarray) -> np.ndarray:
+    """exp(-10 * sum over the five tips of |target_z - tip_z|); tip_z (N, 5), target_z (N,)."""
+    return np.exp(-10.0 * np.sum(np.abs(np.asarray(target_z)[:, None] - tip_z), axis=1))
+
+
+def distance_term(d_xy: np.ndarray) -> np.ndarray:
+    return -np.asarray(d_xy, dtype=float)
+
+
+def action_term(actions: np.ndarray) -> np.ndarray:
+    return -np.sum(np.asarray(actions, dtype=np.float64) ** 2, axis=1)
+
+
+def spin_term(omega_z: np.ndarray, clip: float = 10.0) -> np.ndarray:
+    return np.clip(omega_z, -clip, clip)

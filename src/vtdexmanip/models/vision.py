@@ -1,94 +1,12 @@
-"""Frozen public vision backbones of the VTDexManip benchmark (facts §3, §5).
+"""Frozen public vision backbones of the VTDexManip benchmark (facts §3, §5), built from code with random
+weights and filled from local files (nothing is ever downloaded): ``resnet18`` (torchvision ResNet-18,
+512), ``clip`` (CLIP ViT-B/16 image tower, 512), ``r3m`` (R3M ResNet-18, 512), ``mvp`` (MVP ViT-B/16 MAE
+encoder, CLS, 768) and ``voltron`` (V-Cond ViT-S, visual mode, 196×384 patch tokens).
 
-Five image encoders, each built here from code with random weights and filled from a local file:
-
-============  ===============================================  ==========  ==========================
-name          architecture                                     feature     original weight file
-============  ===============================================  ==========  ==========================
-``resnet18``  torchvision ResNet-18, ``fc`` removed            512         ``resnet18-5c106cde.pth``
-``clip``      CLIP ViT-B/16 image tower (open_clip, QuickGELU)  512         ``ViT-B-16.pt`` (OpenAI)
-``r3m``       R3M ResNet-18 (input 0-255, normalised inside)    512         ``model.pt`` (``r3m_18/``)
-``mvp``       MVP ViT-B/16 MAE encoder (timm), CLS token        768         ``mae_pretrain_egosoup_vit_base.pth``
-``voltron``   Voltron V-Cond ViT-S, visual mode, patch tokens   196×384     ``v-cond+vit-small+sth-sth+epoch-400.pt``
-============  ===============================================  ==========  ==========================
-
-Nothing is ever downloaded: the architectures are code, the weights come from
-``$VTDEX_WEIGHTS_DIR/<name>/<file>`` (default root ``~/.cache/vtdexmanip/weights``) or an explicit
-path. The ``url`` of each :class:`BackboneSpec` only appears in error messages.
-
-Use
----
 ``build_backbone(name, weights=None | "default" | PATH, frozen=True, input_size=None)`` returns a
-:class:`VisionBackbone`: ``forward(uint8 images N×H×W×3 or N×3×H×W) -> features``, with
-``.preprocess`` (:class:`ImagePreprocess`: float conversion, antialiased bilinear resize only when the
-size differs, normalisation) and ``.feature_dim``. Frozen backbones have ``requires_grad=False``, run
-under ``torch.no_grad`` and stay in eval mode (BatchNorm statistics never move). Voltron returns its
-patch tokens; pool them with the trainable :class:`MAPBlock` (``MAPBlock(dim=384, n_heads=6)``).
-
-Normalisation follows the benchmark (facts §3): ImageNet mean/std for every model, CLIP included
-(``clip_norm=True`` selects CLIP's own statistics); R3M gets float pixels in 0-255 and applies
-``/255`` and ImageNet normalisation inside its encoder, as the R3M code does.
-
-Smaller inputs
---------------
-ResNets take any size. The ViTs need a multiple of 16; their weights always keep the native
-224-pixel (14×14) position embeddings, and a smaller grid is derived at run time: bicubic
-(antialiased) interpolation of the learned tables of CLIP and MVP, recomputed fixed 2-D sin-cos for
-Voltron. State dicts are therefore independent of ``input_size``.
-
-Original checkpoint formats and the key mappings assumed
---------------------------------------------------------
-Every loader also reads our own format (``{"state_dict": ...}`` as written by
-:func:`save_backbone_weights`, or a plain state dict with our key names) and strips DataParallel /
-``torch.compile`` wrappers (``module.``, ``_orig_mod.``). Loading is strict: a missing or unexpected
-key, or a wrong shape, raises ``ValueError`` naming the file, the first offending keys with their
-shapes and the expected ones. BatchNorm ``num_batches_tracked`` counters may be absent (the 2017
-torchvision file has none).
-
-* ``resnet18``: torchvision's plain state dict (``resnet18-5c106cde.pth`` or ``resnet18-f37072fd.pth``);
-  keys are ours unchanged, ``fc.weight`` / ``fc.bias`` are dropped.
-* ``clip``: OpenAI's ``ViT-B-16.pt`` is a TorchScript archive; its tensors are read without
-  ``torch.jit.load`` (which would run the archive's code; see ``safe_load.read_torchscript_state_dict``,
-  same keys as ``torch.jit.load(...).state_dict()``) and its ``visual.*`` entries are kept (the text tower,
-  ``logit_scale``, ``input_resolution`` ... are dropped). open_clip state dicts (full model with
-  ``visual.*`` keys, or the bare image tower) load the same way. Names are open_clip's, which equal
-  OpenAI's: ``visual.conv1.weight``, ``visual.class_embedding``, ``visual.positional_embedding``,
-  ``visual.ln_pre.*``, ``visual.transformer.resblocks.N.{ln_1,attn.in_proj_*,attn.out_proj.*,ln_2,
-  mlp.c_fc.*,mlp.c_proj.*}``, ``visual.ln_post.*``, ``visual.proj``. OpenAI stores fp16; values are
-  cast to fp32. The tower is built with QuickGELU, the activation OpenAI's weights were trained with.
-* ``r3m``: ``model.pt`` is ``{"r3m": state_dict, ...}`` with keys ``module.convnet.<torchvision
-  resnet18 key>``; ``module.`` is stripped so they become our ``convnet.*``; the language parts
-  (``module.lang_enc.*``, ``module.lang_rew.*``) and any ``convnet.fc.*`` are dropped.
-* ``mvp``: ``mae_pretrain_egosoup_vit_base.pth`` is ``{"model": state_dict}`` with MAE encoder keys
-  that equal timm's ViT names (``patch_embed.proj.*``, ``cls_token``, ``pos_embed`` (1×197×768),
-  ``blocks.N.{norm1,attn.qkv,attn.proj,norm2,mlp.fc1,mlp.fc2}.*``, ``norm.*``); the MAE decoder
-  (``mask_token``, ``decoder_*``) is dropped.
-* ``voltron``: the V-Cond checkpoint is read from a ``(state_dict, optimizer_state)`` pair as
-  Voltron's own loader expects, or from a dict under ``model`` / ``model_state_dict`` /
-  ``state_dict``, or a plain state dict. Encoder names go through
-  :data:`vtdexmanip.models.vt_mae.ORIGINAL_KEY_MAP` (the same Voltron-style layout):
-  ``patch2embed.proj.*`` -> ``patch_embed.*``, ``img_token`` -> ``img_token``,
-  ``encoder_blocks.N.pre_norm_attn.g`` -> ``encoder_blocks.N.attn_norm.weight``,
-  ``...attn.{qkv,proj}.*`` unchanged, ``...layer_scale_attn.gamma`` -> ``...attn_scale.gamma``,
-  ``...pre_norm_mlp.g`` -> ``...mlp_norm.weight``, ``...mlp.0.project.*`` -> ``...mlp.fc_in.*``,
-  ``...mlp.2.*`` -> ``...mlp.fc_out.*``, ``...layer_scale_mlp.gamma`` -> ``...mlp_scale.gamma``,
-  ``encoder_norm.g`` -> ``encoder_norm.weight``. The stored fixed ``encoder_pe`` (1×196×384, no CLS
-  row) is checked against our sin-cos table and dropped. The decoder (``mask_token``,
-  ``decoder_pe``, ``decoder_blocks.*``, ``decoder_norm.g``, ``encoder2decoder.*``,
-  ``decoder_prediction.*``) is dropped. A ``cls_token`` is unexpected (V-Cond has none).
-
-  Voltron's *visual* mode is not an image-only encoder: ``get_representations(img, mode="visual")``
-  appends a 20-token "empty" language sequence (``[CLS]`` id 101 followed by 19 padding ids, mask
-  ``[1, 0, ...]``) encoded by the frozen DistilBERT (``lm.*``), projected by ``lang2encoder`` and
-  offset by ``lang_token``, runs the joint encoder, and returns only the 196 image positions. Its
-  attention mask is applied to *query rows*, not keys: the 19 padding positions attend uniformly
-  to every token, and every token (image ones included) attends to all 216 positions. We reproduce
-  this exactly. The language sequence does not depend on the image, so it is computed once at load
-  time from ``lm.*``, ``lang2encoder.*`` and ``lang_token`` (a compact DistilBERT forward below; the
-  head count is taken as ``dim / 64``, 12 for distilbert-base) and kept as the persistent buffer
-  ``lang_context`` (1×20×384), which is what our own format stores instead of the language model.
-  An original file without ``lm.*`` therefore cannot be loaded. A randomly initialised backbone
-  has a zero ``lang_context``.
+:class:`VisionBackbone` with ``.preprocess`` (ImageNet normalisation for every model) and
+``.feature_dim``. Loaders read the original checkpoint formats and ours strictly (`models/checkpoints.py`);
+the ``_map_*`` functions translate each original format's key names to ours.
 """
 
 from __future__ import annotations

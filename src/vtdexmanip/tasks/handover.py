@@ -1,81 +1,12 @@
 """Bimanual Hand-over: one palm-up Shadow Hand throws an object, the other catches it.
 
-Scene (no table; world z up, metres). Both hands are palm-up with their fingers pointing at
-each other; their mounts are 1 m apart on the y axis:
-
-    giver     mount (0,  0, 0.49), fingers toward -y, thumb toward -x
-    receiver  mount (0, -1, 0.49), the giver's pose turned by pi about z (fingers +y, thumb +x)
-
-The palms' contact surface (the palm / knuckle pads) lies at z = 0.494 (`palm_surface_z`).
-The object starts over the giver's palm, 0.345 m from its mount along the fingers, i.e. at
-(0, -0.345, 0.494 + r_bound + 0.01) with r_bound the object's bounding radius. The goal is the
-mirror point over the receiver's palm, (0, -0.655, 0.494 + h_rest) with h_rest the object's
-typical resting height (the mean of its smallest and largest half-extent), so an object lying on
-the receiver's palm is within the 3 cm success radius. (The original's start (0,-0.39,0.54) and
-goal (0,-0.64,0.54) sit in a frame with palms near (0,-0.29,0.49) and (0,-0.71,0.49).) The goal
-orientation is random about x and y at every reset.
-
-Our palm bodies come out at (0, -0.29, 0.48) and (0, -0.71, 0.48), next to the original's.
-Cameras: ``ego`` looks at (0, -0.5, palm + 0.05) from 0.55 m along +x and 0.45 m up (the original's
-offsets; its target was 0.11 m above the palms, which left the hands in the lower third of the
-image); ``third`` looks at the same point from (-0.35, -0.3, +0.5).
-
-Objects (all built from MuJoCo primitives, realistic sizes and masses): seen apple, rubiks_cube,
-wood_block, meat_can, lemon (the original's five YCB objects); unseen tennis_ball, tuna_can,
-rubber_duck. Every object has `NUM_SLOTS` = 4 geoms (unused ones massless, invisible, colliding with
-nothing) and its body frame is its inertial frame (`principal_frame`), so all objects compile to one
-MjData layout and a batch runs a different object per simulation. Object poses (observation, reward,
-goal) are poses of that frame. `HandoverTask.user_object(path)` wraps a user mesh / MJCF file
-(`sim/user_objects.py`, scale 1, the file's own mass or density 500 kg/m^3) the same way; its layout
-differs from the built-ins', so it runs in an env of its own (or with copies of itself).
-
-The goal pose is held by a mocap body ``goal`` (so it is part of the saved simulation state). Its
-geoms copy the object's shape but are in geom group 5 with collisions off: the scene cameras
-(groups 0-2) never see it; pass ``geomgroups=(0, 1, 2, 5)`` to `sim.render.render` to show it.
-
-Actions: 40 = giver's 20 then receiver's 20 (absolute joint targets, as in every task).
-Observations: ``proprio`` = both hands' 48 (giver first, 96 in all); ``tactile`` /
-``tactile_force`` = the receiver's 20 pads only (the giver's pads collide but are not observed).
-
-Privileged state (``privileged``, 338 values, clamped to +-5), the original's actor state:
-
-    per hand, giver then receiver (157 each):
-      [  0: 24]  unscaled joint positions (2q - hi - lo) / (hi - lo)
-      [ 24: 48]  joint velocities q_dot (rad/s, unscaled as in the original)
-      [ 48: 72]  10 x actuator force per joint (qfrc_actuator; 0 for the 4 tendon-coupled J0)
-      [ 72:137]  5 fingertips (ff, mf, rf, lf, th distal bodies) x 13:
-                 position 3, quaternion 4 (w, x, y, z), linear velocity 3, angular velocity 3
-                 (world frame, of the body frame origin)
-      [137:157]  that hand's last actions
-    then (24):
-      [314:317]  object position      [317:321]  object quaternion (w, x, y, z)
-      [321:324]  object linear velocity          [324:327]  0.2 x object angular velocity (world)
-      [327:330]  goal position        [330:334]  goal quaternion (w, x, y, z)
-      [334:338]  q_obj * q_goal^-1 (w, x, y, z)
-
-Quaternions are MuJoCo's (w, x, y, z); the original's Isaac Gym tensors are (x, y, z, w).
-
-Reward (one term ``goal``, plus ``success`` whose bonus is 0 by default: the original's bonus never
-fires because its condition is ``goal_dist <= 0``):
-
-    goal     exp(-0.2 * (50 * |p_goal - p_obj| + rot_dist(q_obj, q_goal)))
-             rot_dist = 2 asin(min(1, |(q_obj * q_goal^-1)_xyz|))
-    success  `success_bonus` (default 0) while success is latched
-
-Success: |p_goal - p_obj| < 0.03 m, latched; it does not end the episode. Termination: the object
-falls below the palms by `fall_margin` (z < 0.204, the original: z <= 0.2 with palms at 0.49).
-Truncation: 75 steps.
-
-Progress (logged as its per-episode maximum): the fraction of the nominal start-to-goal distance
-covered, 1 - |p_goal - p_obj| / |p_goal - p_start|, clipped to [0, 1].
-
-Reset: both hands q = 0.2 (lo + (hi - lo) U[-1, 1]) (clipped to the limits), q_dot = 0; object at
-the start + 0.01 U[-1, 1]^3 with a random orientation about x and y (each U[-pi, pi]), at rest.
-With ``EnvConfig.reset_noise=False`` the hands are at zero and the object at the nominal start with
-the identity orientation; the goal orientation stays random (it is the task, not noise).
-
-Hand gravity: the original's hand assets have gravity disabled; here every hand body has
-``gravcomp = 1`` (`hand_gravity_compensation`), so the palm-up wrists and fingers do not sag.
+Two palm-up hands 1 m apart on the y axis (giver at y = 0, receiver at y = -1), fingers toward each
+other, no table. The object starts over the giver's palm; the goal (a mocap body ``goal`` in geom group 5,
+unseen by the cameras) is over the receiver's palm with a random orientation. Actions: 40 (giver's 20,
+then receiver's 20). Observations: both hands' proprioception, the receiver's 20 pads, and the original's
+338-value privileged actor state (`privileged`). Reward ``goal`` = exp(-0.2 (50 |p_goal - p_obj| +
+rot_dist)); success: within 3 cm of the goal (latched); termination: the object falls below the palms;
+75 steps. Objects: `sim/objects/handover.py`.
 """
 
 from __future__ import annotations

@@ -14,8 +14,9 @@ Layers, lowest first, and what each may import besides itself:
     app       cli, view, calibrate, curves                                   everything
 
 Inside models/ the modules are layered too, lowest first: methods (the catalogue), checkpoints (weight
-store and readers), vt_mae, vision (its Voltron reuses vt_mae's blocks), encoders (the feature pipeline
-and `method_table`, which needs to know which weights are present).
+store and readers), mae_blocks, mae, mae_io (vt_mae re-exports the three), vision_backbones, vision (its
+Voltron reuses the MAE blocks), encoders (the feature pipeline and `method_table`, which needs to know
+which weights are present).
 """
 
 from __future__ import annotations
@@ -47,7 +48,9 @@ TOP_LEVEL = {
 SUBPACKAGES = {"sim", "tasks", "models", "data", "rl", "pretrain"}
 # Inside tasks/, a task module may only use these (never a sibling task).
 MODEL_ORDER = ["vtdexmanip.models", "vtdexmanip.models.methods", "vtdexmanip.models.checkpoints",
-               "vtdexmanip.models.vt_mae", "vtdexmanip.models.vision", "vtdexmanip.models.encoders"]
+               "vtdexmanip.models.mae_blocks", "vtdexmanip.models.mae", "vtdexmanip.models.mae_io",
+               "vtdexmanip.models.vt_mae", "vtdexmanip.models.vision_backbones", "vtdexmanip.models.vision",
+               "vtdexmanip.models.encoders"]
 TASK_SHARED = {"vtdexmanip.tasks", "vtdexmanip.tasks.base", "vtdexmanip.tasks.common", "vtdexmanip.tasks.registry"}
 
 

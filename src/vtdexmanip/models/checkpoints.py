@@ -1,7 +1,7 @@
 """What the model checkpoint readers share: the local weight store, the format tags, weights-only reading,
 finding the state dict inside a file, and the strict key / shape check with an error that names the file.
 
-`vt_mae.py` (our MAEs and the released VTDexManip files) and `vision.py` (the public backbones) build their
+`mae_io.py` (our MAEs and the released VTDexManip files) and `vision.py` (the public backbones) build their
 loaders from these pieces. Nothing here is ever downloaded.
 """
 
@@ -18,7 +18,7 @@ from ..safe_load import safe_torch_load
 WEIGHTS_ENV = "VTDEX_WEIGHTS_DIR"
 DEFAULT_WEIGHTS_ROOT = Path("~/.cache/vtdexmanip/weights")
 MAE_FORMAT = "vtdexmanip.mae/v1"
-"""Format tag of our MAE checkpoints (`vt_mae.save_checkpoint`)."""
+"""Format tag of our MAE checkpoints (`mae_io.save_checkpoint`)."""
 VISION_FORMAT = "vtdexmanip.vision/v1"
 """Format tag of our backbone weight files (`vision.save_backbone_weights`)."""
 

@@ -39,35 +39,34 @@ losses are per-sample: for ``"sum"`` models they are divided by the micro-batch 
 
 from __future__ import annotations
 
-from ..atomic import atomic_path, atomic_write_text
-from ..safe_load import safe_torch_load
-
 import json
 import math
 import os
 import random
-import socket
 import time
 import warnings
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, Subset
-from torch.utils.data.distributed import DistributedSampler
+from torch.utils.data import DataLoader
 
 from ..models.vt_mae import (
     MODEL_CLASSES,
     adamw_param_groups,
     build_mae,
     config_from_dict,
-    config_to_dict,
-    denormalize_pixel_predictions,
     save_checkpoint,
 )
+from ..safe_load import safe_torch_load
+from .distributed import (GlobalBatchSampler, _all_reduce_sum, _barrier, _Dist, _init_distributed, free_port,
+                          mask_generator, spawn_local)
+from .run_files import (TRAIN_FORMAT, _atomic_write_text, _link_or_copy, _read_metrics, _rng_state, _set_rng_state,
+                        _write_metrics, original_style_config)
+from .validation import _per_sample, evaluate, reconstruction_figure
 
 __all__ = [
     "PretrainConfig",
@@ -84,8 +83,6 @@ __all__ = [
     "spawn_local",
     "free_port",
 ]
-
-TRAIN_FORMAT = "vtdexmanip.pretrain/v1"
 
 #: A small model for smoke tests (``vtdex pretrain --tiny``).
 TINY_OVERRIDES: dict[str, Any] = {
@@ -191,409 +188,6 @@ def lr_at(epoch: float, peak_lr: float, warmup_epochs: float, total_epochs: floa
         return peak_lr
     progress = min(1.0, max(0.0, (epoch - warmup_epochs) / (total_epochs - warmup_epochs)))
     return min_lr + (peak_lr - min_lr) * 0.5 * (1.0 + math.cos(math.pi * progress))
-
-
-# =====================================================================================
-# Sampling and masks
-# =====================================================================================
-
-
-class GlobalBatchSampler(DistributedSampler):
-    """A ``DistributedSampler`` that deals out whole *global* batches.
-
-    The epoch's permutation is ``randperm(n)`` seeded with ``seed + epoch`` (as in
-    ``DistributedSampler``); it is cut into ``n // global_batch`` global batches (the rest is
-    dropped) and rank ``r`` yields the contiguous slice ``[r*m, (r+1)*m)`` of each, with
-    ``m = global_batch / world``. Any world size therefore sees the same global batches.
-    :meth:`set_epoch` can skip the first batches (resume) and cap the count (``steps_per_epoch``).
-    """
-
-    def __init__(self, dataset: Dataset, global_batch: int, num_replicas: int = 1, rank: int = 0, seed: int = 0):
-        if global_batch % num_replicas:
-            raise ValueError(f"global batch {global_batch} is not divisible by the world size {num_replicas}")
-        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=True, seed=seed, drop_last=True)
-        self.global_batch = int(global_batch)
-        self.per_rank = self.global_batch // num_replicas
-        self.full_batches = len(dataset) // self.global_batch
-        self.start_batch = 0
-        self.max_batches: int | None = None
-
-    @property
-    def batches_per_epoch(self) -> int:
-        n = self.full_batches
-        return n if self.max_batches is None else min(n, self.max_batches)
-
-    def set_epoch(self, epoch: int, start_batch: int = 0, max_batches: int | None = None) -> None:  # type: ignore[override]
-        super().set_epoch(epoch)
-        self.start_batch = int(start_batch)
-        self.max_batches = max_batches
-
-    def epoch_batches(self) -> list[list[int]]:
-        """This rank's index lists for the remaining batches of the epoch."""
-        g = torch.Generator()
-        g.manual_seed(self.seed + self.epoch)
-        perm = torch.randperm(len(self.dataset), generator=g).tolist()
-        out = []
-        for b in range(self.start_batch, self.batches_per_epoch):
-            lo = b * self.global_batch + self.rank * self.per_rank
-            out.append(perm[lo : lo + self.per_rank])
-        return out
-
-    def __iter__(self) -> Iterator[int]:
-        for batch in self.epoch_batches():
-            yield from batch
-
-    def __len__(self) -> int:
-        return max(0, self.batches_per_epoch - self.start_batch) * self.per_rank
-
-
-def mask_generator(seed: int, step: int, micro_index: int, device: torch.device | str = "cpu", stream: int = 0) -> torch.Generator:
-    """The generator of the MAE masks of one micro-batch (``stream`` 0 = training, 1 = validation)."""
-    state = np.random.SeedSequence([int(seed), int(stream), int(step), int(micro_index)]).generate_state(2, np.uint32)
-    g = torch.Generator(device=torch.device(device))
-    g.manual_seed(int(state[0]) << 31 | int(state[1] >> 1))
-    return g
-
-
-# =====================================================================================
-# Distributed helpers
-# =====================================================================================
-
-
-@dataclass
-class _Dist:
-    world: int = 1
-    rank: int = 0
-    local_rank: int = 0
-    initialized_here: bool = False
-
-    @property
-    def enabled(self) -> bool:
-        return self.world > 1
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-
-def _env_int(name: str, default: int) -> int:
-    value = os.environ.get(name)
-    if value in (None, ""):
-        return default
-    try:
-        return int(value)
-    except ValueError as err:
-        raise ValueError(f"environment variable {name}={value!r} is not an integer") from err
-
-
-def _init_distributed(device: torch.device | None) -> tuple[_Dist, torch.device]:
-    world = _env_int("WORLD_SIZE", 1)
-    rank = _env_int("RANK", 0)
-    local = _env_int("LOCAL_RANK", rank)
-    if device is None:
-        device = torch.device(f"cuda:{local}") if torch.cuda.is_available() else torch.device("cpu")
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
-    dist = _Dist(world, rank, local)
-    if world > 1:
-        import torch.distributed as td
-
-        if not td.is_initialized():
-            backend = "nccl" if device.type == "cuda" else "gloo"
-            td.init_process_group(backend=backend, init_method="env://", world_size=world, rank=rank)
-            dist.initialized_here = True
-    return dist, device
-
-
-def _all_reduce_sum(x: torch.Tensor, dist: _Dist) -> torch.Tensor:
-    if dist.enabled:
-        import torch.distributed as td
-
-        td.all_reduce(x, op=td.ReduceOp.SUM)
-    return x
-
-
-def _barrier(dist: _Dist) -> None:
-    if dist.enabled:
-        import torch.distributed as td
-
-        td.barrier()
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _spawn_entry(rank: int, world: int, port: int, threads: int, fn: Callable, args: tuple, kwargs: dict) -> None:
-    os.environ.update({
-        "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "WORLD_SIZE": str(world),
-        "RANK": str(rank), "LOCAL_RANK": str(rank),
-    })
-    if threads > 0:
-        torch.set_num_threads(threads)
-    fn(*args, **kwargs)
-
-
-def spawn_local(
-    world: int,
-    fn: Callable,
-    args: Sequence[Any] = (),
-    kwargs: dict[str, Any] | None = None,
-    port: int | None = None,
-    threads: int = 1,
-) -> None:
-    """Run ``fn(*args, **kwargs)`` in ``world`` fresh processes (``torch.multiprocessing.spawn``) that look
-    like a ``torchrun`` launch on 127.0.0.1 (``WORLD_SIZE``/``RANK``/``LOCAL_RANK`` set; the
-    process group is created by :func:`pretrain`). ``fn`` must be importable (module level)."""
-    import torch.multiprocessing as tmp
-
-    tmp.spawn(_spawn_entry, args=(world, port or free_port(), threads, fn, tuple(args), dict(kwargs or {})),
-              nprocs=world, join=True)
-
-
-# =====================================================================================
-# Evaluation and figures
-# =====================================================================================
-
-
-def _per_sample(value: torch.Tensor | None, batch: int, reduction: str) -> float:
-    if value is None:
-        return 0.0
-    v = float(value.detach())
-    return v / batch if reduction == "sum" else v
-
-
-@torch.no_grad()
-def evaluate(
-    model: torch.nn.Module,
-    dataset: Dataset,
-    batch_size: int,
-    device: torch.device | str = "cpu",
-    seed: int = 0,
-    rank: int = 0,
-    world: int = 1,
-    num_workers: int = 0,
-    _dist: _Dist | None = None,
-) -> dict[str, float] | None:
-    """Mean per-sample losses over the *whole* dataset (split contiguously over ranks and
-    all-reduced). Masks are seeded per batch, so repeated evaluations use the same masks.
-    Returns ``{"loss", "img_loss", "tac_loss", "n"}`` or None for an empty dataset.
-
-    (The original pretraining code reported the loss of the last validation batch only: its
-    ``val_losses.append`` sits outside the batch loop.)"""
-    n = len(dataset)
-    if n == 0:
-        return None
-    dist = _dist or _Dist(world, rank)
-    was_training = model.training
-    model.eval()
-    device = torch.device(device)
-    reduction = getattr(model.config, "loss_reduction", "mean")
-    idx = np.array_split(np.arange(n), dist.world)[dist.rank].tolist()
-    sums = torch.zeros(4, dtype=torch.float64)
-    if idx:
-        loader = DataLoader(Subset(dataset, idx), batch_size=batch_size, shuffle=False, num_workers=num_workers)
-        for b, (img, tac) in enumerate(loader):
-            img, tac = img.to(device, non_blocking=True), tac.to(device, non_blocking=True)
-            k = img.shape[0]
-            out = model(img, tac, generator=mask_generator(seed, b, dist.rank, device, stream=1))
-            sums += torch.tensor([
-                _per_sample(out.loss, k, reduction) * k,
-                _per_sample(out.img_loss, k, reduction) * k,
-                _per_sample(out.tac_loss, k, reduction) * k,
-                float(k),
-            ], dtype=torch.float64)
-    sums = _all_reduce_sum(sums.to(device if device.type == "cuda" else "cpu"), dist).cpu()
-    model.train(was_training)
-    total = float(sums[3])
-    return {"loss": float(sums[0]) / total, "img_loss": float(sums[1]) / total,
-            "tac_loss": float(sums[2]) / total, "n": int(total)}
-
-
-_TAC_COLS = ("L", "R", "M", "I", "T")
-_TAC_ROWS = ("dist", "mid", "prox", "knu/palm")
-
-
-@torch.no_grad()
-def reconstruction_figure(
-    model: torch.nn.Module,
-    img: torch.Tensor,
-    tac: torch.Tensor,
-    path: str | os.PathLike,
-    title: str = "",
-    seed: int = 0,
-) -> Path:
-    """PNG of the MAE's reconstructions of a few samples (one column each).
-
-    Image models: rows *masked input* (hidden patches grey), *reconstruction* (predicted
-    normalised pixels mapped back with each patch's own mean/std), *target*. Tactile models: rows
-    *tactile target* and *tactile reconstruction* as 4x5 glove grids (rows distal, middle,
-    proximal, knuckle/palm; columns little..thumb), sensors hidden from the encoder marked x.
-    Written with matplotlib's Agg canvas (no pyplot state is touched) via a temporary file.
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from ..constants import IMAGENET_MEAN, IMAGENET_STD
-
-    was_training = model.training
-    model.eval()
-    device = next(model.parameters()).device
-    img, tac = img.to(device), tac.to(device)
-    out = model(img, tac, generator=mask_generator(seed, 0, 0, device, stream=2))
-    model.train(was_training)
-    cfg = model.config
-    b = img.shape[0] if getattr(model, "has_image", False) else tac.shape[0]
-    has_img, has_tac = getattr(model, "has_image", False), getattr(model, "has_tactile", False)
-    rows: list[tuple[str, Any]] = []
-    if has_img:
-        mean = torch.tensor(IMAGENET_MEAN, device=device).view(1, 3, 1, 1)
-        std = torch.tensor(IMAGENET_STD, device=device).view(1, 3, 1, 1)
-
-        def rgb(x: torch.Tensor) -> np.ndarray:
-            return (x * std + mean).clamp(0, 1).permute(0, 2, 3, 1).float().cpu().numpy()
-
-        p, g = cfg.patch_size, cfg.grid_size
-        recon = rgb(denormalize_pixel_predictions(out.img_pred, img, p))
-        target = rgb(img)
-        hidden = out.img_mask.reshape(b, g, g).repeat_interleave(p, 1).repeat_interleave(p, 2).bool().cpu().numpy()
-        masked = target.copy()
-        masked[hidden] = 0.5
-        rows += [("masked input", masked), ("reconstruction", recon), ("target", target)]
-    if has_tac:
-        n = cfg.n_tactile
-        shape = (4, 5) if n == 20 else (1, n)
-        t_target = tac.reshape(b, *shape).float().cpu().numpy()
-        t_pred = out.tac_pred.reshape(b, *shape).float().cpu().numpy()
-        t_hidden = out.tac_mask.reshape(b, *shape).bool().cpu().numpy()
-        rows += [("tactile target", (t_target, t_hidden)), ("tactile recon.", (t_pred, t_hidden))]
-
-    fig = Figure(figsize=(2.1 * b + 1.0, 2.0 * len(rows) + 0.5), dpi=100, layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(len(rows), b, squeeze=False)
-    im_for_bar = None
-    for r, (label, data) in enumerate(rows):
-        for c in range(b):
-            ax = axes[r][c]
-            if isinstance(data, tuple):
-                values, hid = data
-                im_for_bar = ax.imshow(values[c], vmin=0.0, vmax=1.0, cmap="viridis")
-                ys, xs = np.nonzero(hid[c])
-                ax.scatter(xs, ys, marker="x", s=22, c="red", linewidths=1.2)
-                if values.shape[1:] == (4, 5):
-                    ax.set_xticks(range(5), _TAC_COLS, fontsize=7)
-                    ax.set_yticks(range(4), _TAC_ROWS if c == 0 else [""] * 4, fontsize=7)
-                else:
-                    ax.set_xticks([])
-                    ax.set_yticks([])
-            else:
-                ax.imshow(data[c])
-                ax.set_xticks([])
-                ax.set_yticks([])
-            if c == 0:
-                ax.set_ylabel(label, fontsize=9)
-    if im_for_bar is not None:
-        tac_axes = [axes[r][c] for r in range(len(rows)) if isinstance(rows[r][1], tuple) for c in range(b)]
-        fig.colorbar(im_for_bar, ax=tac_axes, shrink=0.8, label="contact (0-1)")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    return path
-
-
-# =====================================================================================
-# Files
-# =====================================================================================
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_text(path, text)
-
-
-def _write_metrics(path: Path, rows: list[dict[str, Any]]) -> None:
-    _atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in rows))
-
-
-def _read_metrics(path: Path) -> list[dict[str, Any]]:
-    if not path.is_file():
-        return []
-    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
-
-
-def original_style_config(model: torch.nn.Module, cfg: PretrainConfig) -> dict[str, Any]:
-    """``model_config.json``: the original's four sections (readable by
-    ``vt_mae.config_from_original_json``) plus our exact model and training configs."""
-    c = model.config
-    kind = model.kind
-    out: dict[str, Any] = {
-        "encoder_decoder_cfg": {
-            "encoder_depth": c.encoder_depth, "encoder_embed_dim": c.encoder_dim, "encoder_n_heads": c.encoder_heads,
-            "decoder_depth": c.decoder_depth, "decoder_embed_dim": c.decoder_dim, "decoder_n_heads": c.decoder_heads,
-        },
-        "train_cfg": {
-            "optimizer": "adamw", "schedule": "linear-warmup+cosine-decay", "base_lr": cfg.base_lr,
-            "min_lr": cfg.min_lr, "effective_bsz": cfg.batch_size, "betas": list(cfg.betas),
-            "weight_decay": cfg.weight_decay, "mlp_ratio": c.mlp_ratio, "norm_pixel_loss": True, "use_cls_token": True,
-            "warmup_epochs": cfg.resolved_warmup(),
-        },
-        "input_cfg": {},
-        "dataset_cfg": {"max_epochs": cfg.epochs},
-    }
-    inp, ds = out["input_cfg"], out["dataset_cfg"]
-    if kind in ("vt", "v"):
-        inp.update(patch_size=c.patch_size, mask_ratio=c.mask_ratio)
-        ds.update(resolution=c.img_size, in_channels=c.in_chans)
-    if kind in ("vt", "t"):
-        inp.update(tactile_dim=c.n_tactile, tactile_en_dim=c.tactile_embed_dim, tactile_type="binary",
-                   tactile_emb_type="separate", tactile_mask_ratio=c.tactile_mask_ratio)
-        ds.update(tactile_dim=c.n_tactile)
-    if kind == "vt":
-        inp.update(tactile_set_to_ZERO=False, img_weight=c.img_weight, tac_weight=c.tac_weight)
-    out["vtdexmanip"] = {"format": TRAIN_FORMAT, "model": config_to_dict(model), "train": cfg.to_dict()}
-    return out
-
-
-def _rng_state() -> dict[str, Any]:
-    np_state = np.random.get_state()
-    state = {
-        "python": random.getstate(),
-        "numpy": {"bit_generator": str(np_state[0]), "key": torch.from_numpy(np.asarray(np_state[1], dtype=np.int64)),
-                  "pos": int(np_state[2]), "has_gauss": int(np_state[3]), "cached_gaussian": float(np_state[4])},
-        "torch": torch.get_rng_state(),
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = [s.cpu() for s in torch.cuda.get_rng_state_all()]
-    return state
-
-
-def _set_rng_state(state: dict[str, Any]) -> None:
-    py = state["python"]
-    random.setstate((py[0], tuple(py[1]), py[2]))
-    n = state["numpy"]
-    np.random.set_state((n["bit_generator"], n["key"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
-                         n["cached_gaussian"]))
-    torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
-        torch.cuda.set_rng_state_all(state["cuda"])
-
-
-def _link_or_copy(src: Path, dst: Path, model, extra) -> None:
-    """Make ``dst`` the same checkpoint as ``src`` atomically (hard link, else a second write)."""
-    tmp = dst.with_name(f".{dst.name}.lnk-{os.getpid()}")
-    try:
-        if tmp.exists():
-            tmp.unlink()
-        os.link(src, tmp)
-        os.replace(tmp, dst)
-    except OSError:
-        if tmp.exists():
-            tmp.unlink()
-        save_checkpoint(model, dst, extra)
 
 
 # =====================================================================================

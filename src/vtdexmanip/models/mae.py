@@ -37,8 +37,8 @@ from typing import Any, ClassVar, Mapping
 import torch
 import torch.nn as nn
 
-from .mae_blocks import (Block, RMSNorm, SensorwiseLinear, _unshuffle, normalized_pixel_targets, patchify, random_masking,
-                         sincos_2d, tactile_sincos)
+from .mae_blocks import (Block, RMSNorm, SensorwiseLinear, _unshuffle, init_linear_layers, normalized_pixel_targets,
+                         patchify, random_masking, sincos_2d, tactile_sincos)
 
 
 # =====================================================================================
@@ -259,11 +259,7 @@ class _MAEBase(nn.Module):
         self.register_buffer("dec_pe_tac", tactile_sincos(c.decoder_dim, c.n_tactile)[None], persistent=False)
 
     def _init_weights(self) -> None:
-        for m in self.modules():
-            if isinstance(m, nn.Linear):
-                nn.init.xavier_uniform_(m.weight)
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
+        init_linear_layers(self)
         if self.has_image:
             w = self.patch_embed.weight
             nn.init.xavier_uniform_(w.data.view(w.shape[0], -1))  # as if it were Linear(p·p·C, D)

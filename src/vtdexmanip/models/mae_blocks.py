@@ -17,6 +17,15 @@ import torch.nn.functional as F
 # =====================================================================================
 
 
+def init_linear_layers(module: nn.Module) -> None:
+    """Xavier-uniform weights and zero biases for every Linear layer of `module` (in module order)."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.xavier_uniform_(m.weight)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+
 class RMSNorm(nn.Module):
     """``x / max(||x||·d^-1/2, eps) · g`` over the last dimension."""
 

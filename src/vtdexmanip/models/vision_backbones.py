@@ -23,7 +23,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from ..constants import IMAGENET_MEAN, IMAGENET_STD
-from .mae_blocks import Block, RMSNorm, SwishGLU, sincos_2d
+from .mae_blocks import Block, RMSNorm, SwishGLU, init_linear_layers, sincos_2d
 
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -256,11 +256,7 @@ class VoltronVCondEncoder(nn.Module):
         self._init_weights()
 
     def _init_weights(self) -> None:
-        for m in self.modules():
-            if isinstance(m, nn.Linear):
-                nn.init.xavier_uniform_(m.weight)
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
+        init_linear_layers(self)
         w = self.patch_embed.weight
         nn.init.xavier_uniform_(w.data.view(w.shape[0], -1))
         nn.init.zeros_(self.patch_embed.bias)

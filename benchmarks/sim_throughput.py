@@ -5,7 +5,10 @@ physics, observations, tactile bits, rewards, resets), raw `mujoco.batch.Batch.s
 policy-steps/s on the same models, substeps and threads, and their ratio. Then a
 breakdown of one PPO iteration (physics, observation + reward, policy inference, update).
 
-    python benchmarks/sim_throughput.py [--json] [--envs 16 64 128] [--steps 300]
+    python benchmarks/sim_throughput.py [--json] [--envs 16 64 128] [--steps 300] [--contacts]
+
+`--contacts` also prints the cost of the contact model: env steps/s of the same BottleCap env with
+today's elliptic cones / impratio 10 against the earlier pyramidal cones / impratio 1, same process.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import numpy as np
 import torch
 
 import vtdexmanip  # noqa: F401  (sets MUJOCO_GL)
+from vtdexmanip.sim import scene
 from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
 from vtdexmanip.tasks.bottle_cap import BottleCapTask
 
@@ -90,12 +94,34 @@ def ppo_breakdown(num_envs: int, nthread: int) -> dict:
     return timing
 
 
+def contact_model_cost(num_envs: int, nthread: int, steps: int, repeats: int, rng) -> dict:
+    """env steps/s with pyramidal cones + impratio 1 and with elliptic cones + impratio 10 (interleaved)."""
+    saved = scene.CONTACT_CONE, scene.IMPRATIO
+    envs = {}
+    try:
+        for name, cone, imp in (("pyramidal_impratio1", "pyramidal", 1.0), ("elliptic_impratio10", "elliptic", 10.0)):
+            scene.CONTACT_CONE, scene.IMPRATIO = cone, imp
+            envs[name] = VTDexEnv(BottleCapTask(), EnvConfig(num_envs=num_envs, nthread=nthread))
+            envs[name].reset(seed=0)
+    finally:
+        scene.CONTACT_CONE, scene.IMPRATIO = saved
+    rates = {k: 0.0 for k in envs}
+    for _ in range(repeats):
+        for k, env in envs.items():
+            rates[k] = max(rates[k], env_rate(env, steps, rng))
+    out = {k: round(v) for k, v in rates.items()}
+    out["ratio_elliptic_over_pyramidal"] = round(rates["elliptic_impratio10"] / rates["pyramidal_impratio1"], 3)
+    out["num_envs"] = num_envs
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", type=int, nargs="+", default=[16, 64, 128])
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--contacts", action="store_true", help="also measure the contact model's cost")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
@@ -113,6 +139,8 @@ def main() -> None:
     breakdown = ppo_breakdown(64, args.threads)
     result = {"bottle_cap": rows, "ppo_iteration_quick_t_64envs": breakdown,
               "torch_threads": torch.get_num_threads(), "mujoco": mujoco.__version__}
+    if args.contacts:
+        result["contact_model"] = contact_model_cost(64, args.threads, args.steps, args.repeats, rng)
     if args.json:
         print(json.dumps(result, indent=2))
         return
@@ -126,6 +154,10 @@ def main() -> None:
     print(f"one quick-preset PPO iteration of method t, 64 envs x 32 steps ({b['env_steps']} env steps): "
           f"total {b['total']:.3f} s = physics {b['physics']:.3f} + obs/reward {b['obs_reward']:.3f} + "
           f"policy inference {b['inference']:.3f} + update {b['update']:.3f}")
+    if args.contacts:
+        c = result["contact_model"]
+        print(f"contact model, {c['num_envs']} envs: pyramidal/impratio 1 {c['pyramidal_impratio1']} env steps/s, "
+              f"elliptic/impratio 10 {c['elliptic_impratio10']} (ratio {c['ratio_elliptic_over_pyramidal']})")
 
 
 if __name__ == "__main__":

@@ -24,7 +24,8 @@ def test_card_has_every_policy_split_and_term(tmp_path):
     assert "smoothed_random" in text and "| random |" in text and "handover" in text
 
 
-@pytest.mark.parametrize("task,episodes", [("bottle_cap", 10), ("faucet", 10), ("lever", 10)])
+@pytest.mark.parametrize("task,episodes", [("bottle_cap", 10), ("faucet", 10), ("lever", 10), ("table_reorient", 10),
+                                           ("inhand_reorient", 10), ("handover", 16)])
 def test_random_policy_rarely_succeeds(task, episodes):
     env = make_env(task, episodes, seed=3, nthread=1)
     res = rollout(env, make_policy("random", env.num_envs, env.num_actions, 3), 1)

@@ -155,16 +155,30 @@ def search_motion(task: str, obj: str, population: int = 32, generations: int = 
 
 def replay_motion(task: str, split: str, obj: str, motion: Motion, episodes: int, seed: int,
                   nthread: int = 0) -> RolloutResult:
+    """Replay `motion` in `episodes` envs from fresh noisy resets; the first episode of every env counts."""
     env = _env(task, split, episodes, seed, objects=(obj,), nthread=nthread)
-
-    def policy(t, obs):  # every env restarts the motion's clock at its own reset
-        phase_t = env.progress_buf.copy()
-        return np.clip(motion.offset + motion.amplitude * np.sin(2 * np.pi * phase_t[:, None] / motion.period
-                                                                  + motion.phase), -1, 1).astype(np.float32)
-
-    res = rollout(env, policy, 1)
+    env.reset(seed=seed)
+    done = np.zeros(episodes, bool)
+    succ = np.zeros(episodes)
+    prog = np.zeros(episodes)
+    steps = 0
+    t0 = time.perf_counter()
+    while not done.all():
+        t = env.progress_buf.copy()  # every env's motion clock starts at its own reset
+        a = np.clip(motion.offset + motion.amplitude * np.sin(2 * np.pi * t[:, None] / motion.period + motion.phase),
+                    -1, 1).astype(np.float32)
+        *_, info = env.step(a)
+        steps += episodes
+        ep = info.get("episode")
+        if ep is not None:
+            first = ~done[ep["ids"]]
+            ids = ep["ids"][first]
+            succ[ids] = ep["success"][first]
+            prog[ids] = ep["progress_max"][first]
+            done[ids] = True
+    rate = steps / (time.perf_counter() - t0)
     env.close()
-    return res
+    return RolloutResult(np.array([succ.mean()]), np.array([prog.mean()]), np.array([episodes]), {}, rate)
 
 
 # -- the card -----------------------------------------------------------------------------------------------

@@ -98,13 +98,17 @@ class Motion:
     period: float
 
     def actions(self, t: int) -> np.ndarray:
-        return np.clip(self.offset + self.amplitude * np.sin(2 * np.pi * t / self.period + self.phase), -1, 1)
+        return periodic_actions(self.offset, self.amplitude, self.phase, t, self.period)
+
+
+def periodic_actions(offset, amplitude, phase, t, period: float) -> np.ndarray:
+    """clip(offset + amplitude * sin(2 pi t / period + phase), -1, 1) as float32 actions."""
+    return np.clip(offset + amplitude * np.sin(2 * np.pi * t / period + phase), -1, 1).astype(np.float32)
 
 
 def _batch_actions(params: np.ndarray, t: int, period: float) -> np.ndarray:
     """params (P, 3, A): offset, amplitude, phase per candidate."""
-    off, amp, ph = params[:, 0], params[:, 1], params[:, 2]
-    return np.clip(off + amp * np.sin(2 * np.pi * t / period + ph), -1, 1).astype(np.float32)
+    return periodic_actions(params[:, 0], params[:, 1], params[:, 2], t, period)
 
 
 def search_motion(task: str, obj: str, population: int = 32, generations: int = 8, elite: int = 6,
@@ -165,9 +169,7 @@ def replay_motion(task: str, split: str, obj: str, motion: Motion, episodes: int
     t0 = time.perf_counter()
     while not done.all():
         t = env.progress_buf.copy()  # every env's motion clock starts at its own reset
-        a = np.clip(motion.offset + motion.amplitude * np.sin(2 * np.pi * t[:, None] / motion.period + motion.phase),
-                    -1, 1).astype(np.float32)
-        *_, info = env.step(a)
+        *_, info = env.step(periodic_actions(motion.offset, motion.amplitude, motion.phase, t[:, None], motion.period))
         steps += episodes
         ep = info.get("episode")
         if ep is not None:

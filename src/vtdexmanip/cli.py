@@ -102,7 +102,7 @@ def cmd_train(args) -> int:
                     image_size=args.image_size, render_workers=args.render_workers,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
                     torch_threads=args.torch_threads, action_ema=args.action_ema,
-                    asymmetric=not args.symmetric,
+                    asymmetric=not args.symmetric, dr=_dr_dict(args),
                     checkpoint_minutes=2.0 if args.checkpoint_minutes is None else args.checkpoint_minutes)
     run = args.resume or cfg.run_dir()
     try:
@@ -122,6 +122,30 @@ def cmd_train(args) -> int:
               f"continue with `vtdex train --resume {trainer.run_dir}`", file=sys.stderr)
         return 128 + int(getattr(signal, trainer.interrupted))
     return 0
+
+
+def _dr_dict(args) -> dict | None:
+    """--dr [--dr-set KEY=VALUE ...] as a DRConfig dict (validated), or None."""
+    if not args.dr:
+        if args.dr_set:
+            raise ValueError("--dr-set changes domain randomization: give --dr as well")
+        return None
+    from .sim2real.randomization import DRConfig
+
+    values = {}
+    for item in args.dr_set or []:
+        if "=" not in item:
+            raise ValueError(f"--dr-set expects KEY=VALUE (e.g. object_mass=0.5,1.5 or action_noise=0.05), got {item!r}")
+        key, value = (x.strip() for x in item.split("=", 1))
+        if value.lower() in ("none", "off"):
+            values[key] = None
+        elif value.lower() in ("true", "false"):
+            values[key] = value.lower() == "true"
+        elif "," in value:
+            values[key] = [float(x) for x in value.split(",")]
+        else:
+            values[key] = float(value) if key != "schedule_steps" else int(value)
+    return DRConfig.from_dict(values).to_dict()
 
 
 def _print_curve_summary(history_path: str) -> None:
@@ -277,6 +301,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="encoder weights, e.g. vt_mae=runs/pretrain/encoder.pt (default ~/.cache/vtdexmanip/weights)")
     p.add_argument("--random-weights", action="store_true", help="untrained encoders (smoke tests only)")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for frozen encoders")
+    p.add_argument("--dr", action="store_true",
+                   help="domain randomization (paper Table 15 noise on proprio and actions, tactile noise 0.1 N, "
+                        "object mass, friction, joint damping, actuator gain); stored in the run's config")
+    p.add_argument("--dr-set", action="append", default=None, metavar="KEY=VALUE",
+                   help="change one DR setting, e.g. object_mass=0.5,1.5, friction=none, action_noise=0.03")
     p.add_argument("--quiet", action="store_true")
     _tactile_args(p)
     p.set_defaults(func=cmd_train)

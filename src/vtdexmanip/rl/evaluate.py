@@ -69,7 +69,8 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
         count = len(objs) if objs else len(trainer.env.task.object_names(sp))
         n_env = num_envs or max(count, min(64, count * episodes))
         n_env = int(np.ceil(n_env / count) * count)  # the same number of envs per object
-        env, vec, _ = build_run_env(cfg, n_env, seed, "seen" if objs else sp, tactile=tactile, objects=objs)
+        env, vec, _ = build_run_env(cfg, n_env, seed, "seen" if objs else sp, tactile=tactile, objects=objs,
+                                    dr=False)  # success is measured in the nominal simulator
         names = _object_labels(env.objects, objs) if objs else trainer.env.task.object_names(sp)
         if sp == CHOSEN_OBJECTS:
             chosen_names = names

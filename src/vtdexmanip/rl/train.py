@@ -120,6 +120,9 @@ class RunConfig:
     """The critic also sees the task's privileged state (the actor keeps the benchmark's inputs)."""
     action_ema: float = 1.0
     """Joint-target smoothing factor (1 = off, the benchmark); see EnvConfig.action_ema."""
+    dr: dict | None = None
+    """Domain randomization of the training env (`vtdex train --dr`): a `sim2real.randomization.DRConfig`
+    as a dict; None = off. Evaluation runs without it."""
 
     def resolved_preset(self) -> PPOPreset:
         if self.preset not in PRESETS:
@@ -162,7 +165,7 @@ def _json_default(o):
 
 def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthread: int = 0,
              tactile: dict | None = None, objects=None, camera: str | None = None, image_size: int = 224,
-             render_workers: int = 0, action_ema: float = 1.0) -> VTDexEnv:
+             render_workers: int = 0, action_ema: float = 1.0, dr: dict | None = None) -> VTDexEnv:
     task = make_task(task_name)
     tac = dict(tactile or {})
     if "hysteresis" in tac and tac["hysteresis"] is not None:
@@ -170,12 +173,17 @@ def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthr
     cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread, tactile=TactileConfig(**tac),
                     objects=tuple(objects) if objects else None, camera=camera, image_size=image_size,
                     render_workers=render_workers, action_ema=action_ema)
+    if dr is not None:
+        from ..sim2real.randomization import RandomizedEnv
+
+        return RandomizedEnv(task, cfg, dr)
     return VTDexEnv(task, cfg)
 
 
 def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "seen", tactile: dict | None = None,
-                  objects=None):
-    """The env, the frozen-feature pipeline and the rsl_rl adapter of a run's method."""
+                  objects=None, dr: bool = True):
+    """The env, the frozen-feature pipeline and the rsl_rl adapter of a run's method (`dr`: apply the run's
+    domain randomization, if it has one)."""
     from ..models.encoders import FeaturePipeline
 
     method = get_method(config.method)
@@ -183,7 +191,8 @@ def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "s
     env = make_env(config.task, num_envs, seed, split, config.nthread,
                    config.tactile if tactile is None else tactile, objects,
                    camera=config.camera if method.needs_images else None, image_size=size,
-                   render_workers=config.render_workers, action_ema=config.action_ema)
+                   render_workers=config.render_workers, action_ema=config.action_ema,
+                   dr=config.dr if dr else None)
     pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
     groups = policy_groups(config.method, type(env.task), config.privileged)
     critic = critic_groups(groups, config.asymmetric)
@@ -431,6 +440,7 @@ class Trainer:
                     "unstable_resets": self.env.unstable_resets,
                     **{f"loss/{k}": float(v) for k, v in losses.items()},
                     **{k.strip("/"): v / self.preset.num_steps_per_env for k, v in sums.items()},
+                    **(self.env.dr_log() if hasattr(self.env, "dr_log") else {}),
                 }
                 rows.append(row)
                 for key, value in row.items():

@@ -177,6 +177,8 @@ class BatchRenderer:
             names = [self.models[0].camera(i).name for i in range(self.models[0].ncam)]
             raise ValueError(f"unknown camera {camera!r}; this scene has {names} ('arm' = the forearm camera)") from err
         self.workers = int(workers)
+        self.env_geom_rgba = None
+        """None, or (geom ids, (num_envs, len(ids), 4) colours) drawn instead of the models' (in-process only)."""
         self.images = np.zeros((self.num_envs, size, size, 3), dtype=np.uint8)
         if self.workers <= 0:
             self._renderer = SceneRenderer(self.models[0], size, size)
@@ -194,7 +196,16 @@ class BatchRenderer:
                 d.mocap_pos[:] = mocap_pos[i]
                 d.mocap_quat[:] = mocap_quat[i]
             _prepare_kinematics(m, d)
-            self._renderer.render(m, d, self.camera_id, out=self.images[i])
+            if self.env_geom_rgba is None:
+                self._renderer.render(m, d, self.camera_id, out=self.images[i])
+                continue
+            geoms, rgba = self.env_geom_rgba  # per-env colours of these geoms (domain randomization)
+            saved = m.geom_rgba[geoms].copy()
+            m.geom_rgba[geoms] = rgba[i]
+            try:
+                self._renderer.render(m, d, self.camera_id, out=self.images[i])
+            finally:
+                m.geom_rgba[geoms] = saved
 
     def render(self, qpos, mocap_pos=None, mocap_quat=None, ids=None) -> np.ndarray:
         ids = np.arange(self.num_envs) if ids is None else np.asarray(ids)

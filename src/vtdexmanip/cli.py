@@ -255,6 +255,51 @@ def cmd_curves(args) -> int:
     return 0
 
 
+def cmd_distill(args) -> int:
+    from .sim2real.distill import distill
+
+    if args.iterations is not None and args.iterations < 1:
+        raise ValueError(f"--iterations must be >= 1, got {args.iterations}")
+    d = distill(args.teacher, args.method, out=args.out, resume=args.resume, overwrite=args.overwrite,
+                quiet=args.quiet, iterations=args.iterations, max_minutes=args.max_minutes, task=args.task,
+                seed=args.seed, num_envs=args.num_envs, image_size=args.image_size, camera=args.camera,
+                dr=True if args.dr else (False if args.no_dr else None), object_colors=not args.no_object_colors,
+                augment=not args.no_augment, nthread=args.threads, torch_threads=args.torch_threads,
+                weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
+                **({"num_steps_per_env": args.steps_per_env} if args.steps_per_env else {}),
+                **({"learning_rate": args.learning_rate} if args.learning_rate else {}))
+    print(f"student run folder: {d.run_dir} (iteration {d.iteration}); evaluate it with `vtdex eval {d.run_dir}`")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .sim2real.export import export_run
+
+    path = export_run(args.run_dir, args.format, out=args.out, checkpoint=args.checkpoint)
+    print(f"written: {path}")
+    return 0
+
+
+def cmd_rehearse(args) -> int:
+    from .sim2real.deploy import LoopConfig, SimSourceConfig, rehearse
+
+    src = SimSourceConfig(latency_steps=args.latency, drop_rate=args.drop_rate, voltage_noise=args.voltage_noise,
+                          camera_offset=tuple(args.camera_offset), camera_tilt_deg=args.camera_tilt)
+    loop = LoopConfig(threshold_v=args.threshold_v,
+                      hysteresis_v=tuple(args.hysteresis_v) if args.hysteresis_v else None, max_age_s=args.max_age)
+    result = rehearse(args.policy, episodes_per_object=args.episodes, split=args.split, objects=args.object,
+                      seed=args.seed, source_config=src, loop_config=loop)
+    if args.out:
+        from .atomic import atomic_write_json
+
+        atomic_write_json(args.out, result)
+    print(json.dumps(result, indent=2) if args.json else
+          f"{result['task']} / {result['method']}: success {100 * result['success_rate']:.1f}% over "
+          f"{result['episodes']} episodes (latency {args.latency} steps, {100 * args.drop_rate:.0f}% dropped frames); "
+          f"watchdog holds {result['holds']} of {result['ticks']} ticks")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vtdex", description="visual-tactile dexterous manipulation benchmark")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -357,6 +402,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run", default=None, metavar="RUN_DIR", help="roll out this run's policy (default: random)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_view)
+    p = sub.add_parser("distill", help="distil a state/tactile teacher run into a vision student (DAgger)")
+    p.add_argument("--teacher", default=None, metavar="RUN_DIR", help="the teacher's run folder (method t, base, ...)")
+    p.add_argument("--method", default=None, help="student method (a vision or visual-tactile one, e.g. v_t)")
+    p.add_argument("--task", default=None, help="must be the teacher's task (default: the teacher's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--num-envs", type=int, default=16)
+    p.add_argument("--iterations", type=int, default=None, help="total iterations (default 100; also when resuming)")
+    p.add_argument("--steps-per-env", type=int, default=None, help="rollout steps per env and iteration (default 16)")
+    p.add_argument("--learning-rate", type=float, default=None, help="default 1e-3")
+    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--camera", default=None, choices=["ego", "arm", "third"], help="default: the teacher run's")
+    p.add_argument("--dr", action="store_true", help="default DR in the student's env (default: the teacher's DR)")
+    p.add_argument("--no-dr", action="store_true", help="no DR noise / physics in the student's env")
+    p.add_argument("--no-object-colors", action="store_true", help="keep the objects' own colours")
+    p.add_argument("--no-augment", action="store_true", help="no image augmentation")
+    p.add_argument("--threads", type=int, default=1, help="physics threads")
+    p.add_argument("--torch-threads", type=int, default=0)
+    p.add_argument("--weights", action="append", default=None, metavar="NAME=PATH")
+    p.add_argument("--random-weights", action="store_true")
+    p.add_argument("--bf16", action="store_true")
+    p.add_argument("--out", default=None, help="student run folder (default runs/<task>/<method>_distilled/seed<k>)")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--max-minutes", type=float, default=None)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_distill)
+
+    p = sub.add_parser("export", help="export a run's policy (+ frozen encoder + normalisation) to ONNX / TorchScript")
+    p.add_argument("run_dir")
+    p.add_argument("--format", default="onnx", choices=["onnx", "torchscript"])
+    p.add_argument("--out", default=None, help="default RUN_DIR/export/policy.onnx (or .pt)")
+    p.add_argument("--checkpoint", default=None, metavar="PATH", help="default RUN_DIR/checkpoints/latest.pt")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("rehearse", help="run the deployment loop on an exported policy against the simulator")
+    p.add_argument("policy", metavar="POLICY_FILE", help="an exported .onnx or .pt file (`vtdex export`)")
+    p.add_argument("--episodes", type=int, default=1, help="episodes per object")
+    p.add_argument("--split", default="seen", choices=["seen", "unseen"])
+    p.add_argument("--object", action="append", default=None, metavar="NAME")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--latency", type=int, default=1, help="sensor latency in policy steps")
+    p.add_argument("--drop-rate", type=float, default=0.05, help="probability of a dropped measurement per stream")
+    p.add_argument("--voltage-noise", type=float, default=0.02, help="glove voltage noise sigma (V)")
+    p.add_argument("--camera-offset", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("DX", "DY", "DZ"))
+    p.add_argument("--camera-tilt", type=float, default=0.0, help="camera rotation offset (degrees)")
+    p.add_argument("--threshold-v", type=float, default=0.2, help="glove binarization threshold (V)")
+    p.add_argument("--hysteresis-v", type=float, nargs=2, default=None, metavar=("LOW", "HIGH"))
+    p.add_argument("--max-age", type=float, default=0.1, help="watchdog: oldest usable sensor data (s)")
+    p.add_argument("--out", default=None, help="also write the result as JSON here")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_rehearse)
     from .data.cli import register as _reg_data; _reg_data(sub)  # noqa: E702
     from .pretrain.cli import register as _reg_pretrain; _reg_pretrain(sub)  # noqa: E702
     return parser

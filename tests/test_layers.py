@@ -46,6 +46,10 @@ TOP_LEVEL = {
     "envs": "tasks", "cli": "app", "view": "app", "calibrate": "app", "curves": "app",
 }
 SUBPACKAGES = {"sim", "tasks", "models", "data", "rl", "pretrain"}
+# sim2real/ spans layers: the randomized env sits with the tasks, augmentation with the models (pure torch),
+# distillation / export / deployment on top (they build runs through rl/).
+SIM2REAL = {"": "core", "randomization": "tasks", "augment": "models", "distill": "app", "export": "app",
+            "deploy": "app"}
 # Inside tasks/, a task module may only use these (never a sibling task).
 MODEL_ORDER = ["vtdexmanip.models", "vtdexmanip.models.methods", "vtdexmanip.models.checkpoints",
                "vtdexmanip.models.mae_blocks", "vtdexmanip.models.mae", "vtdexmanip.models.mae_io",
@@ -61,6 +65,10 @@ def layer_of(module: str) -> str:
         return "core"
     if parts[1] in SUBPACKAGES:
         return parts[1]
+    if parts[1] == "sim2real":
+        key = parts[2] if len(parts) > 2 else ""
+        assert key in SIM2REAL, f"module {module} has no layer: add it to SIM2REAL in tests/test_layers.py"
+        return SIM2REAL[key]
     if parts[1] in TOP_LEVEL:
         return TOP_LEVEL[parts[1]]
     raise AssertionError(f"module {module} has no layer: add it to tests/test_layers.py")

@@ -196,6 +196,8 @@ class Distiller:
                         "augment_rng": self.augment.get_state() if self.augment is not None else None,
                         "env_state": to_plain(self.env.get_state()),
                         "finished": {k: [float(x) for x in v] for k, v in self.vec.finished.items()},
+                        # the policy's current observation as it was augmented (re-augmenting would differ)
+                        "obs": {k: v.clone() for k, v in self.vec.get_observations().items()},
                         "teacher": self.dcfg.teacher},
         }
         latest = os.path.join(self.ckpt_dir, "latest.pt")
@@ -217,7 +219,9 @@ class Distiller:
         if self.augment is not None and d.get("augment_rng") is not None:
             self.augment.set_state(d["augment_rng"])
         self.env.set_state(from_plain(d["env_state"]))
-        self.vec._obs = self.vec._to_td(self.env._obs)
+        from tensordict import TensorDict
+
+        self.vec._obs = TensorDict(dict(d["obs"]), batch_size=[self.env.num_envs])
         for key, values in d["finished"].items():
             self.vec.finished[key].clear()
             self.vec.finished[key].extend(values)

@@ -127,3 +127,19 @@ def test_dr_run_stores_its_config_logs_and_resumes_bit_identically(tmp_path, mon
     rows = [json.loads(x) for x in (tmp_path / "part" / "history.jsonl").read_text().splitlines()]
     assert [r["dr/noise_scale"] for r in rows] == pytest.approx([8 / 20, 16 / 20, 1.0])
     assert 0.8 <= rows[-1]["dr/object_mass_min"] <= rows[-1]["dr/object_mass_max"] <= 1.2
+
+
+def test_cli_dr_options_are_checked_before_anything_runs(tmp_path, capsys):
+    from vtdexmanip.cli import _dr_dict, build_parser, main
+
+    args = build_parser().parse_args(["train", "--dr", "--dr-set", "object_mass=0.5,1.5", "--dr-set", "friction=none",
+                                      "--dr-set", "schedule_steps=100"])
+    d = _dr_dict(args)
+    assert d["object_mass"] == (0.5, 1.5) and d["friction"] is None and d["schedule_steps"] == 100
+    assert main(["train", "--dr-set", "friction=none", "--out", str(tmp_path / "r")]) == 2
+    assert "give --dr as well" in capsys.readouterr().err
+    assert main(["train", "--dr", "--dr-set", "mass=2", "--out", str(tmp_path / "r")]) == 2
+    assert "unknown domain randomization option" in capsys.readouterr().err
+    assert main(["train", "--resume", str(tmp_path / "r"), "--dr"]) == 2
+    assert "cannot change a resumed run" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()

@@ -92,6 +92,9 @@ def cmd_train(args) -> int:
         raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
     if args.checkpoint_minutes is not None and args.checkpoint_minutes < 0:
         raise ValueError(f"--checkpoint-minutes must be >= 0 (0: only every save_interval), got {args.checkpoint_minutes}")
+    if args.resume and (args.dr or args.dr_set):
+        raise ValueError(f"--dr / --dr-set cannot change a resumed run: {args.resume} keeps the domain randomization "
+                         "of its config.json ('dr'); start a new run to change it")
     explicit = {k: getattr(args, k) for k in ("task", "method", "seed", "preset", "num_envs", "out")
                 if getattr(args, k) is not None}
     ident = {k: explicit.get(k, default) for k, default in TRAIN_DEFAULTS.items()}

@@ -326,6 +326,9 @@ class Trainer:
         if state["task"] != self.config.task or state["method"] != self.config.method:
             raise ValueError(f"checkpoint {path} is for task {state['task']!r} / method {state['method']!r}, "
                              f"not {self.config.task!r} / {self.config.method!r}")
+        if state.get("distill") is not None:
+            raise ValueError(f"{path} belongs to a distilled student run: continue it with `vtdex distill --resume "
+                             f"{self.run_dir}`")
         if state.get("policy_only"):
             raise ValueError(f"checkpoint {path} holds only a policy (for `vtdex eval` / `view`); it cannot be "
                              "resumed: resume from a full checkpoint (checkpoints/latest.pt of a training run)")

@@ -221,7 +221,10 @@ class Distiller:
         self.env.set_state(from_plain(d["env_state"]))
         from tensordict import TensorDict
 
-        self.vec._obs = TensorDict(dict(d["obs"]), batch_size=[self.env.num_envs])
+        if d.get("obs") is not None:
+            self.vec._obs = TensorDict(dict(d["obs"]), batch_size=[self.env.num_envs])
+        else:  # a checkpoint without the augmented observation: augment it again (not bit-identical)
+            self.vec._obs = self.vec._to_td(self.env._obs)
         for key, values in d["finished"].items():
             self.vec.finished[key].clear()
             self.vec.finished[key].extend(values)

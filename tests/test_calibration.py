@@ -24,6 +24,26 @@ def test_card_has_every_policy_split_and_term(tmp_path):
     assert "smoothed_random" in text and "| random |" in text and "handover" in text
 
 
+def test_feasibility_only_merges_one_object_into_an_existing_card(tmp_path):
+    import json
+    import os
+
+    base = json.load(open(os.path.join(os.path.dirname(__file__), "..", "docs", "calibration", "handover.json")))
+    base.pop("feasibility", None)
+    chance = json.dumps(base["policies"], sort_keys=True)
+    card = calibrate("handover", card=base, objects=("apple",), population=4, resets=1, generations=1,
+                     feasibility_episodes=2, nthread=1, log=lambda *a: None)
+    assert json.dumps(card["policies"], sort_keys=True) == chance  # chance policies were not rolled out again
+    seen = card["feasibility"]["seen"]
+    assert list(seen["objects"]) == ["apple"] and seen["objects_searched"] == 1 and seen["objects_total"] == 5
+    assert "unseen" not in card["feasibility"] and seen["objects"]["apple"]["episodes"] == 2
+    assert "(1 of 5 objects)" in card_markdown(card, "cmd") and "not searched" in card_markdown(card, "cmd")
+    with pytest.raises(ValueError, match="banana.*not among handover's objects"):
+        calibrate("handover", card=base, objects=("banana",), log=lambda *a: None)
+    with pytest.raises(ValueError, match="card is for task 'handover', not 'lever'"):
+        calibrate("lever", card=base, log=lambda *a: None)
+
+
 @pytest.mark.parametrize("task,episodes", [("bottle_cap", 10), ("faucet", 10), ("lever", 10), ("table_reorient", 10),
                                            ("inhand_reorient", 10), ("handover", 16)])
 def test_random_policy_rarely_succeeds(task, episodes):

@@ -186,13 +186,30 @@ def replay_motion(task: str, split: str, obj: str, motion: Motion, episodes: int
 # -- the card -----------------------------------------------------------------------------------------------
 def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool = False,
               feasibility_episodes: int = 10, generations: int = 8, population: int = 24,
-              nthread: int = 0, log=print) -> dict:
+              nthread: int = 0, log=print, resets: int = 4, horizon: int | None = None,
+              objects: tuple[str, ...] | None = None, card: dict | None = None) -> dict:
+    """Build a calibration card. With `card` (an existing card of the same task) the chance policies are
+    not rolled out again: only the feasibility search runs, on `objects` (default all), and its
+    per-object results are merged into that card."""
     from .tasks.registry import make_task
 
     t = make_task(task)
-    card = {"task": task, "episodes_per_split": episodes, "seed": seed, "smooth_ema": SMOOTH_EMA,
-            "policies": {}, "reward_terms_random": {}, "env_steps_per_s": {}}
+    if objects:
+        known = set(t.object_names("seen")) | set(t.object_names("unseen"))
+        bad = [o for o in objects if o not in known]
+        if bad:
+            raise ValueError(f"calibrate --objects: {', '.join(bad)} not among {task}'s objects "
+                             f"({', '.join(sorted(known))})")
+    if card is not None:
+        if card.get("task") != task:
+            raise ValueError(f"the existing card is for task {card.get('task')!r}, not {task!r}")
+        feasibility = True
+    else:
+        card = {"task": task, "episodes_per_split": episodes, "seed": seed, "smooth_ema": SMOOTH_EMA,
+                "policies": {}, "reward_terms_random": {}, "env_steps_per_s": {}}
     for split in ("seen", "unseen"):
+        if card.get("policies", {}).get("random", {}).get(split) is not None:
+            continue
         names = t.object_names(split)
         per_object = int(np.ceil(episodes / len(names)))  # at least `episodes` episodes per split
         for kind in POLICIES:
@@ -212,12 +229,16 @@ def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool =
             log(f"{task} {split:6s} {kind:16s} success {100 * np.mean(res.success):5.1f}%  "
                 f"max progress {np.mean(res.progress_max):.3f}  ({res.env_steps_per_s:,.0f} env steps/s)")
     if feasibility:
-        card["feasibility"] = {}
+        card.setdefault("feasibility", {})
+        card["feasibility_search"] = {"population": population, "generations": generations, "resets": resets,
+                                      "horizon": horizon, "replays": feasibility_episodes}
         for split in ("seen", "unseen"):
-            per = {}
+            per = card["feasibility"].get(split, {}).get("objects", {})
             for name in t.object_names(split):
+                if objects and name not in objects:
+                    continue
                 motion, fit = search_motion(task, name, population=population, generations=generations, seed=seed,
-                                            nthread=nthread, log=log)
+                                            nthread=nthread, log=log, resets=resets, horizon=horizon)
                 res = replay_motion(task, split, name, motion, feasibility_episodes, seed + 1, nthread=nthread)
                 per[name] = {"search_best_progress": fit, "success_rate": float(res.success[0]),
                              "mean_progress_max": float(res.progress_max[0]), "episodes": int(res.episodes[0]),
@@ -225,8 +246,10 @@ def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool =
                                         "phase": motion.phase.tolist(), "period_steps": motion.period}}
                 log(f"{task} {split} feasibility {name}: {100 * res.success[0]:.0f}% of {int(res.episodes[0])} "
                     f"(search best progress {fit:.2f})")
-            card["feasibility"][split] = {"success_rate": float(np.mean([p["success_rate"] for p in per.values()])),
-                                          "objects": per}
+            if per:
+                card["feasibility"][split] = {
+                    "success_rate": float(np.mean([p["success_rate"] for p in per.values()])), "objects": per,
+                    "objects_searched": len(per), "objects_total": len(t.object_names(split))}
     return card
 
 
@@ -244,8 +267,15 @@ def card_markdown(card: dict, command: str) -> str:
                      f"{s['mean_progress_max']:.3f} | {u['mean_progress_max']:.3f} | {sps:,.0f} |")
     if "feasibility" in card:
         f = card["feasibility"]
-        lines.append(f"| feasibility (open-loop search per object) | {100 * f['seen']['success_rate']:.1f}% | "
-                     f"{100 * f['unseen']['success_rate']:.1f}% | | | |")
+
+        def _cell(split):
+            e = f.get(split)
+            if not e:
+                return "not searched"
+            n, total = e.get("objects_searched", len(e["objects"])), e.get("objects_total", len(e["objects"]))
+            return f"{100 * e['success_rate']:.1f}%" + ("" if n == total else f" ({n} of {total} objects)")
+
+        lines.append(f"| feasibility (open-loop search per object) | {_cell('seen')} | {_cell('unseen')} | | | |")
     lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",
               "| term | seen | unseen |", "|---|---|---|"]
     rs = card["reward_terms_random"]
@@ -260,10 +290,15 @@ def card_markdown(card: dict, command: str) -> str:
             lines.append(f"| {split} | {name} | {100 * r[name]['success_rate']:.0f}% | "
                          f"{100 * sm[name]['success_rate']:.0f}% |")
     if "feasibility" in card:
-        lines += ["", "Feasibility per object (open-loop motion replayed from fresh noisy resets):", "",
-                  "| split | object | success | mean max progress |", "|---|---|---|---|"]
+        lines += ["", "Feasibility per object (open-loop motion replayed from fresh noisy resets):", ""]
+        fs = card.get("feasibility_search")
+        if fs:
+            lines += [f"Search: `{card.get('feasibility_command', command)}`; population {fs['population']}, "
+                      f"{fs['generations']} generations, {fs['resets']} noisy resets per candidate, horizon "
+                      f"{fs['horizon'] or 'the episode length'} steps, {fs['replays']} replays per object.", ""]
+        lines += ["| split | object | success | mean max progress |", "|---|---|---|---|"]
         for split in ("seen", "unseen"):
-            for name, p in card["feasibility"][split]["objects"].items():
+            for name, p in card["feasibility"].get(split, {}).get("objects", {}).items():
                 lines.append(f"| {split} | {name} | {100 * p['success_rate']:.0f}% ({p['episodes']} ep.) | "
                              f"{p['mean_progress_max']:.2f} |")
     return "\n".join(lines) + "\n"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 
 
@@ -207,11 +208,37 @@ def cmd_calibrate(args) -> int:
     from .calibrate import calibrate, card_markdown, write_card
 
     quiet = args.json
-    card = calibrate(args.task, episodes=args.episodes, seed=args.seed, feasibility=args.feasibility,
-                     feasibility_episodes=args.feasibility_episodes, generations=args.generations,
-                     population=args.population, nthread=args.threads,
-                     log=(lambda *a, **k: None) if quiet else print)
     command = "vtdex calibrate " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [f"--task {args.task}"])
+    existing = None
+    if args.feasibility_only:
+        if not args.out:
+            print("vtdex calibrate: --feasibility-only adds to the card in --out DIR; give --out", file=sys.stderr)
+            return 2
+        path = os.path.join(args.out, f"{args.task}.json")
+        if not os.path.exists(path):
+            print(f"vtdex calibrate: no card {path} to add feasibility to; run without --feasibility-only first",
+                  file=sys.stderr)
+            return 2
+        with open(path) as f:
+            existing = json.load(f)
+        existing["feasibility_command"] = command
+        if "command" not in existing:  # cards written before the command was stored: read it from the Markdown
+            md = os.path.join(args.out, f"{args.task}.md")
+            m = re.search(r"Produced by `([^`]+)`", open(md).read()) if os.path.exists(md) else None
+            if m:
+                existing["command"] = m.group(1)
+        command = existing.get("command", command)
+    objects = tuple(o for o in (args.objects or "").split(",") if o) or None
+    try:
+        card = calibrate(args.task, episodes=args.episodes, seed=args.seed, feasibility=args.feasibility,
+                         feasibility_episodes=args.feasibility_episodes, generations=args.generations,
+                         population=args.population, nthread=args.threads, resets=args.resets,
+                         horizon=args.horizon, objects=objects, card=existing,
+                         log=(lambda *a, **k: None) if quiet else print)
+    except ValueError as e:
+        print(f"vtdex calibrate: {e}", file=sys.stderr)
+        return 2
+    card.setdefault("command", command)
     if args.out:
         js, md = write_card(card, args.out, command)
         if not quiet:
@@ -308,6 +335,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--feasibility-episodes", type=int, default=10, help="replays of the found motion per object")
     p.add_argument("--generations", type=int, default=8)
     p.add_argument("--population", type=int, default=32)
+    p.add_argument("--resets", type=int, default=4, help="noisy resets per candidate in the feasibility search")
+    p.add_argument("--horizon", type=int, default=None, help="search horizon in steps (default: episode length)")
+    p.add_argument("--objects", default=None, help="comma-separated objects to search (default: all)")
+    p.add_argument("--feasibility-only", action="store_true",
+                   help="only run the feasibility search and merge it into the existing card in --out")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
     p.add_argument("--out", default=None, help="folder for <task>.json and <task>.md (e.g. docs/calibration)")
     p.add_argument("--json", action="store_true")

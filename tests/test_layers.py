@@ -44,6 +44,7 @@ ALLOWED = {
 TOP_LEVEL = {
     "": "core", "constants": "core", "tactile": "core", "atomic": "core", "safe_load": "core",
     "envs": "tasks", "cli": "app", "view": "app", "calibrate": "app", "curves": "app",
+    "bench": "app",
 }
 SUBPACKAGES = {"sim", "tasks", "models", "data", "rl", "pretrain"}
 # Inside tasks/, a task module may only use these (never a sibling task).

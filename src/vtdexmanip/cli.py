@@ -330,6 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_view)
     from .data.cli import register as _reg_data; _reg_data(sub)  # noqa: E702
     from .pretrain.cli import register as _reg_pretrain; _reg_pretrain(sub)  # noqa: E702
+    from .bench.cli import register as _reg_bench; _reg_bench(sub)  # noqa: E702  (bench, report)
     return parser
 
 

@@ -1,0 +1,89 @@
+"""One benchmark run as its own process: ``python -m vtdexmanip.bench.job run RUN_DIR SPEC.json``
+trains it with `vtdex train` (``--resume`` when the folder holds the run), then, once it has reached its
+iterations, evaluates it (``... job eval RUN_DIR SPEC.json`` does only the evaluation).
+
+The evaluation step evaluates the trained run (`rl.evaluate.evaluate`, deterministic mean actions) under every
+evaluation condition of the grid on every split, with ``ceil(episodes / objects)`` episodes per object
+so that each split gets at least the grid's episodes per seed, and writes ``RUN_DIR/bench_eval.json``
+atomically. (`evaluate` also leaves its usual ``eval*.json`` files; ``bench.json`` is the record.)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+from ..atomic import atomic_write_json
+from .grid import RunSpec
+from .records import read_json
+
+EVAL_FILE = "bench_eval.json"
+OVERRIDE_KEYS = {"tac_noise": "noise_std", "tac_hysteresis": "hysteresis", "tac_threshold": "threshold",
+                 "mask": "mask"}
+
+
+def evaluate_run(spec: RunSpec) -> dict:
+    from ..rl.evaluate import evaluate
+    from ..rl.train import run_config_from_dir
+    from ..tasks.registry import task_table
+
+    counts = {r["task"]: {"seen": len(r["seen"]), "unseen": len(r["unseen"])} for r in task_table()}[spec.task]
+    cfg = run_config_from_dir(spec.run_dir)
+    out = {"conditions": {}, "episodes_per_split": spec.episodes, "deterministic": True}
+    t0 = time.time()
+    for cond in spec.evals:
+        overrides = None
+        if cond.overrides():
+            overrides = dict(cfg.tactile)
+            for key, value in cond.overrides().items():
+                overrides[OVERRIDE_KEYS[key]] = tuple(value) if key == "tac_hysteresis" else value
+        res = {}
+        for split in spec.splits:
+            per_object = math.ceil(spec.episodes / counts[split])
+            r = evaluate(spec.run_dir, split=split, episodes=per_object, num_envs=spec.eval_num_envs,
+                         seed=spec.eval_seed, tactile=overrides)
+            s = r["splits"][split]
+            res[split] = {"success_rate": s["success_rate"], "episodes": s["episodes"],
+                          "episodes_per_object": per_object, "iteration": r["iteration"],
+                          "objects": {k: v["success_rate"] for k, v in s["objects"].items()}}
+        out["conditions"][cond.name] = {"overrides": cond.overrides(), "tactile": overrides, "splits": res}
+    out["seconds"] = time.time() - t0
+    atomic_write_json(os.path.join(spec.run_dir, EVAL_FILE), out)
+    return out
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 3 or argv[0] not in ("run", "eval"):
+        print("usage: python -m vtdexmanip.bench.job run|eval RUN_DIR SPEC.json", file=sys.stderr)
+        return 2
+    spec_d = read_json(argv[2])
+    if spec_d is None:
+        print(f"cannot read {argv[2]}", file=sys.stderr)
+        return 2
+    spec = RunSpec.from_dict(spec_d)
+    if os.path.abspath(spec.run_dir) != os.path.abspath(argv[1]):
+        print(f"{argv[2]} describes {spec.run_dir}, not {argv[1]}", file=sys.stderr)
+        return 2
+    if argv[0] == "run":
+        from ..cli import main as vtdex_main
+        from .records import history_last_iteration
+
+        resume = os.path.isfile(os.path.join(spec.run_dir, "config.json"))
+        train_argv = ["train"] + spec.train_argv(resume=resume)
+        print("vtdex " + " ".join(train_argv), flush=True)
+        code = vtdex_main(train_argv)
+        if code != 0:
+            return code
+        target = spec.estimate()["iterations"]
+        if history_last_iteration(spec.run_dir) < target or spec.episodes == 0:
+            return 0  # stopped by its time budget (resumable), or no evaluation asked for
+    t0 = time.time()
+    evaluate_run(spec)
+    print(f"evaluated in {time.time() - t0:.1f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

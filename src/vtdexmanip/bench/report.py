@@ -1,0 +1,538 @@
+"""`vtdex report RUNS_DIR --out DIR`: the paper's Tables 2-7 and Figure 3 from run folders.
+
+Every folder below RUNS_DIR with a ``config.json`` is a run. Its results are read from ``bench.json``
+(written by `vtdex bench`: every evaluation condition, the package version, the config hash), else from
+the ``eval.json`` of a plain `vtdex eval` (version "unknown"). Runs are grouped into cells by task,
+method, grid variant, evaluation condition and the run properties the paper's tables vary (camera,
+tactile threshold / noise / hysteresis / mask); a cell averages seeds only when their package version
+and config hash agree. Runs that differ in either are never mixed: they become separate cells, labelled
+with what differs, and the report says so.
+
+A cell is the mean ± std over seeds of each seed's success rate (%), the std being the sample standard
+deviation (``ddof=1``; none with one seed), with the number of seeds and the episodes per seed and split.
+A task mean (Table 2's last rows, Table 3) is the mean over tasks of the cell means, its ± the mean of
+the cells' stds — the convention of the paper's Table 2 (Base: 34.8 ± 5.8 from the six tasks' numbers).
+
+Outputs: ``tables.md`` (all tables and notes), ``table2.csv`` ... ``table7.csv``, ``cells.csv`` (every cell),
+``figure3.png`` (training success against env steps, mean ± std band over seeds per method, one panel per
+task, from each run's ``history.jsonl``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from dataclasses import dataclass, field
+
+from ..atomic import atomic_path, atomic_write_text
+from .paper_tables import TABLES, TASK_TITLES, paper_cell
+from .records import BENCH_FILE, config_hash, read_json
+
+PROPERTY_DEFAULTS = {"camera": "ego", "tac_threshold": 0.01, "tac_noise": 0.0, "tac_hysteresis": None, "mask": None,
+                     "eval_noise": None, "eval_hysteresis": None, "eval_threshold": None, "eval_mask": None}
+"""Run properties that the paper's tables vary, and their values in the paper's main setting."""
+SPLITS = ("seen", "unseen")
+
+
+@dataclass
+class RunRecord:
+    path: str
+    task: str
+    method: str
+    seed: int
+    variant: str
+    version: str
+    config_hash: str
+    config: dict
+    props: dict
+    results: dict  # condition name -> {"props": {...eval props}, "splits": {split: {success_rate, episodes}}}
+    iteration: int | None
+    source: str  # bench.json / eval.json / none
+
+
+@dataclass
+class Cell:
+    task: str
+    method: str
+    variant: str
+    condition: str
+    props: dict
+    version: str
+    config_hash: str
+    runs: list = field(default_factory=list)  # (RunRecord, {split: {...}})
+    label: str = ""
+
+    def seeds(self) -> list[int]:
+        return sorted(r.seed for r, _ in self.runs)
+
+    def values(self, split: str) -> list[float]:
+        return [100.0 * res[split]["success_rate"] for _, res in self.runs if split in res]
+
+    def stat(self, split: str) -> tuple[float | None, float | None, int]:
+        vals = self.values(split)
+        if not vals:
+            return None, None, 0
+        mean = sum(vals) / len(vals)
+        std = math.sqrt(sum((v - mean) ** 2 for v in vals) / (len(vals) - 1)) if len(vals) > 1 else None
+        return mean, std, len(vals)
+
+    def episodes(self, split: str) -> str:
+        eps = sorted({int(res[split]["episodes"]) for _, res in self.runs if split in res})
+        if not eps:
+            return "-"
+        return str(eps[0]) if len(eps) == 1 else f"{eps[0]}-{eps[-1]}"
+
+
+def _props_of(run_cfg: dict) -> dict:
+    tac = run_cfg.get("tactile") or {}
+    hyst = tac.get("hysteresis")
+    return {"camera": run_cfg.get("camera", "ego"), "tac_threshold": float(tac.get("threshold", 0.01)),
+            "tac_noise": float(tac.get("noise_std") or 0.0),
+            "tac_hysteresis": [float(x) for x in hyst] if hyst else None, "mask": tac.get("mask")}
+
+
+def _eval_props(overrides: dict) -> dict:
+    hyst = overrides.get("tac_hysteresis")
+    return {"eval_noise": overrides.get("tac_noise"), "eval_hysteresis": [float(x) for x in hyst] if hyst else None,
+            "eval_threshold": overrides.get("tac_threshold"), "eval_mask": overrides.get("mask")}
+
+
+def find_runs(roots: list[str]) -> tuple[list[RunRecord], list[str]]:
+    """Every run folder below `roots`; returns the records and notes on folders that could not be read."""
+    records, notes = [], []
+    for root in roots:
+        if not os.path.isdir(root):
+            raise FileNotFoundError(f"{root} is not a folder (give the folder that holds the run folders)")
+        for dirpath, dirnames, filenames in os.walk(root):
+            dirnames[:] = sorted(d for d in dirnames if d != "checkpoints" and ".old-" not in d)
+            if "config.json" not in filenames:
+                continue
+            dirnames[:] = []  # a run folder holds no runs
+            rec = _read_run(dirpath, notes)
+            if rec is not None:
+                records.append(rec)
+    return records, notes
+
+
+def _read_run(path: str, notes: list[str]) -> RunRecord | None:
+    config = read_json(os.path.join(path, "config.json"))
+    if not config or "run" not in config:
+        notes.append(f"{path}: config.json unreadable or not a training run's; skipped")
+        return None
+    run = config["run"]
+    bench = read_json(os.path.join(path, BENCH_FILE))
+    results, iteration, source = {}, None, "none"
+    if bench and bench.get("eval"):
+        source = BENCH_FILE
+        iteration = bench.get("iteration")
+        for name, cond in bench["eval"]["conditions"].items():
+            results[name] = {"props": _eval_props(cond.get("overrides") or {}), "splits": cond["splits"]}
+    else:
+        ev = read_json(os.path.join(path, "eval.json"))
+        if ev and ev.get("splits"):
+            source = "eval.json"
+            iteration = ev.get("iteration")
+            results["default"] = {"props": _eval_props({}), "splits": {
+                sp: {"success_rate": r["success_rate"], "episodes": r["episodes"]}
+                for sp, r in ev["splits"].items() if sp in SPLITS}}
+    version = (bench or {}).get("version") or "unknown"
+    chash = config_hash(config)
+    return RunRecord(path=path, task=run["task"], method=run["method"], seed=int(run.get("seed", 0)),
+                     variant=(bench or {}).get("variant") or "default", version=version, config_hash=chash,
+                     config=config, props=_props_of(run), results=results, iteration=iteration, source=source)
+
+
+def build_cells(records: list[RunRecord]) -> tuple[list[Cell], list[str]]:
+    """Group runs into cells (never across versions or configs); returns the cells and notes."""
+    cells: dict[tuple, Cell] = {}
+    for rec in records:
+        for cname, res in rec.results.items():
+            props = {**rec.props, **res["props"]}
+            key = (rec.task, rec.method, rec.variant, cname, json.dumps(props, sort_keys=True), rec.version,
+                   rec.config_hash)
+            cell = cells.get(key)
+            if cell is None:
+                cell = cells[key] = Cell(rec.task, rec.method, rec.variant, cname, props, rec.version, rec.config_hash)
+            cell.runs.append((rec, res["splits"]))
+    notes = []
+    by_place: dict[tuple, list[Cell]] = {}
+    for key, cell in cells.items():
+        by_place.setdefault(key[:5], []).append(cell)
+    for place, group in by_place.items():
+        base = _method_label(group[0])
+        if len(group) == 1:
+            group[0].label = base
+            continue
+        diffs = _differences(group)
+        for cell, diff in zip(group, diffs):
+            cell.label = f"{base} [{diff}]"
+        notes.append(f"{place[0]} / {base}: {len(group)} groups of runs differ in code version or config and are "
+                     "not averaged together: " + "; ".join(
+                         f"[{d}] {', '.join(r.path for r, _ in c.runs)}"
+                         for c, d in zip(group, diffs)))
+    for cell in cells.values():
+        seeds = cell.seeds()
+        if len(set(seeds)) != len(seeds):
+            notes.append(f"{cell.task} / {cell.label}: seed repeated in one cell ({seeds}): "
+                         + ", ".join(r.path for r, _ in cell.runs))
+    return sorted(cells.values(), key=lambda c: (c.task, c.method, c.variant, c.condition, c.label)), notes
+
+
+def _method_label(cell: Cell) -> str:
+    label = cell.method
+    if cell.variant != "default":
+        label += f"/{cell.variant}"
+    if cell.condition != "default":
+        label += f" @{cell.condition}"
+    return label
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _differences(group: list[Cell]) -> list[str]:
+    """Short labels for cells at the same place: the version, else the config keys whose values differ."""
+    if len({c.version for c in group}) > 1 and len({c.config_hash for c in group}) == 1:
+        return [f"version {c.version}" for c in group]
+    from .records import hashed_config
+
+    flats = [_flat(hashed_config(c.runs[0][0].config)) for c in group]
+    keys = sorted({k for f in flats for k in f if any(f.get(k) != g.get(k) for g in flats)})
+    labels = []
+    for c, f in zip(group, flats):
+        parts = [f"{k.split('.')[-1]}={f.get(k)}" for k in keys[:3]]
+        if len(keys) > 3:
+            parts.append(f"+{len(keys) - 3} more")
+        if len({x.version for x in group}) > 1:
+            parts.append(f"version {c.version}")
+        labels.append(", ".join(parts) or f"config {c.config_hash}")
+    return labels
+
+
+def matches(cell: Cell, match: dict) -> bool:
+    for key in ("task", "method", "variant"):
+        if key in match and getattr(cell, key) != match[key]:
+            return False
+    for key, default in PROPERTY_DEFAULTS.items():
+        want = match.get(key, default)
+        have = cell.props.get(key, default)
+        if isinstance(want, float) or isinstance(have, float):
+            if want is None or have is None or not math.isclose(float(want), float(have), rel_tol=1e-9):
+                if not (want is None and have is None):
+                    return False
+        elif want != have:
+            return False
+    return True
+
+
+def cells_for(cells: list[Cell], match: dict) -> list[Cell]:
+    found = [c for c in cells if matches(c, match)]
+    if "variant" not in match and any(c.variant == "default" for c in found):
+        found = [c for c in found if c.variant == "default"]
+    return found
+
+
+# -- formatting ----------------------------------------------------------------------------------------------------
+def fmt(mean, std, n=None) -> str:
+    if mean is None:
+        return "missing"
+    if std is None:
+        return f"{mean:.1f}" + (" (1 seed)" if n == 1 else "")
+    return f"{mean:.1f} ± {std:.1f}"
+
+
+def fmt_paper(v) -> str:
+    return "-" if v is None else f"{v[0]:.1f} ± {v[1]:.1f}"
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(str(x) for x in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _csv(header: list[str], rows: list[list]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def _method_order(methods) -> list[str]:
+    from ..models.methods import METHODS
+
+    order = list(reversed(list(METHODS)))  # base, t, v, ..., vt_joint_pretrain: the paper's column order
+    return sorted(methods, key=lambda m: (order.index(m) if m in order else len(order), m))
+
+
+def _display(method: str) -> str:
+    from ..models.methods import METHODS
+
+    return METHODS[method].display if method in METHODS else method
+
+
+HEADER = ["row", "seen (ours)", "seen (paper)", "unseen (ours)", "unseen (paper)", "seeds", "episodes/seed",
+          "version", "config"]
+CSV_HEADER = ["table", "row", "task", "method", "variant", "eval", "seen_mean", "seen_std", "paper_seen_mean",
+              "paper_seen_std", "unseen_mean", "unseen_std", "paper_unseen_mean", "paper_unseen_std", "n_seeds",
+              "seeds", "episodes_seen", "episodes_unseen", "version", "config_hash"]
+
+
+def _row(table: str, label: str, cell: Cell | None, paper: dict | None) -> tuple[list[str], list]:
+    ps, pu = (paper or {}).get("seen"), (paper or {}).get("unseen")
+    if cell is None:
+        md = [label, "missing", fmt_paper(ps), "missing", fmt_paper(pu), "0", "-", "-", "-"]
+        csv_row = [table, label, "", "", "", "", "", "", *(ps or ("", "")), "", "", *(pu or ("", "")), 0, "", "",
+                   "", "", ""]
+        return md, csv_row
+    sm, ss, n = cell.stat("seen")
+    um, us, nu = cell.stat("unseen")
+    md = [label, fmt(sm, ss, n), fmt_paper(ps), fmt(um, us, nu), fmt_paper(pu), str(max(n, nu)),
+          f"{cell.episodes('seen')} / {cell.episodes('unseen')}", cell.version, cell.config_hash[:8]]
+    r = lambda v: "" if v is None else round(v, 3)  # noqa: E731
+    csv_row = [table, label, cell.task, cell.method, cell.variant, cell.condition, r(sm), r(ss),
+               *(ps or ("", "")), r(um), r(us), *(pu or ("", "")), max(n, nu),
+               " ".join(map(str, cell.seeds())), cell.episodes("seen"), cell.episodes("unseen"), cell.version,
+               cell.config_hash]
+    return md, csv_row
+
+
+def task_mean(cells_by_task: dict[str, Cell]) -> dict:
+    """Mean over tasks of the cell means, ± the mean of the cell stds (the paper's Table 2 convention)."""
+    out = {}
+    for split in SPLITS:
+        stats = [c.stat(split) for c in cells_by_task.values()]
+        stats = [s for s in stats if s[0] is not None]
+        if not stats:
+            out[split] = (None, None, 0)
+            continue
+        mean = sum(s[0] for s in stats) / len(stats)
+        stds = [s[1] for s in stats if s[1] is not None]
+        out[split] = (mean, sum(stds) / len(stds) if len(stds) == len(stats) else None, len(stats))
+    return out
+
+
+def build_tables(cells: list[Cell]) -> tuple[dict[str, dict], list[str]]:
+    """{table: {"title", "md_rows", "csv_rows", "note"}} and notes."""
+    notes = []
+    tables = {}
+    main = [c for c in cells if c.condition == "default" and all(
+        c.props.get(k) == v or (isinstance(v, float) and c.props.get(k) is not None
+                                and math.isclose(c.props[k], v)) for k, v in PROPERTY_DEFAULTS.items())]
+    # Table 2: every (task, method) of ours in the main setting, and every paper cell
+    md_rows, csv_rows = [], []
+    tasks = [t for t in TASK_TITLES if any(c.task == t for c in main)] + sorted(
+        {c.task for c in main} - set(TASK_TITLES))
+    methods = _method_order({c.method for c in main} | {r["match"]["method"] for r in TABLES["table2"]["rows"]})
+    per_method: dict[str, dict[str, Cell]] = {}
+    for task in list(TASK_TITLES) + [t for t in tasks if t not in TASK_TITLES]:
+        for m in methods:
+            paper = paper_cell("table2", task, m)
+            found = cells_for(main, {"task": task, "method": m})
+            if not found and paper is None:
+                continue
+            for cell in found or [None]:
+                label = f"{TASK_TITLES.get(task, task)} / {_display(m)}" + (
+                    f" [{cell.label.split('[', 1)[1]}" if cell is not None and "[" in cell.label else "")
+                a, b = _row("table2", label, cell, paper)
+                md_rows.append(a)
+                csv_rows.append(b)
+            if len(found) == 1:
+                per_method.setdefault(m, {})[task] = found[0]
+            elif len(found) > 1:
+                notes.append(f"task mean of {m}: {task} left out (several groups of runs, see above)")
+    mean_rows = []
+    for m in methods:
+        got = per_method.get(m, {})
+        paper = paper_cell("table2", "mean", m)
+        if not got and paper is None:
+            continue
+        tm = task_mean(got) if got else {s: (None, None, 0) for s in SPLITS}
+        label = f"Task Mean / {_display(m)}" + (f" ({len(got)} of 6 tasks)" if got and len(got) != 6 else "")
+        ps, pu = (paper or {}).get("seen"), (paper or {}).get("unseen")
+        mean_rows.append((m, label, tm, ps, pu))
+        md_rows.append([label, fmt(tm["seen"][0], tm["seen"][1]), fmt_paper(ps), fmt(tm["unseen"][0], tm["unseen"][1]),
+                        fmt_paper(pu), "-", "-", "-", "-"])
+        r = lambda v: "" if v is None else round(v, 3)  # noqa: E731
+        csv_rows.append(["table2", label, "mean", m, "", "default", r(tm["seen"][0]), r(tm["seen"][1]),
+                         *(ps or ("", "")), r(tm["unseen"][0]), r(tm["unseen"][1]), *(pu or ("", "")),
+                         "", "", "", "", "", ""])
+    tables["table2"] = {"title": TABLES["table2"]["title"] + " (and every other method we ran)",
+                        "md": md_rows, "csv": csv_rows}
+    # Table 3: six-task means per method
+    md3, csv3 = [], []
+    for m in _method_order(set(per_method) | {r["match"]["method"] for r in TABLES["table3"]["rows"]}):
+        got = per_method.get(m, {})
+        paper = paper_cell("table3", "mean", m)
+        tm = task_mean(got) if got else {s: (None, None, 0) for s in SPLITS}
+        label = _display(m) + (f" ({len(got)} of 6 tasks: {', '.join(got)})" if got and len(got) != 6 else "")
+        ps, pu = (paper or {}).get("seen"), (paper or {}).get("unseen")
+        md3.append([label, fmt(tm["seen"][0], tm["seen"][1]), fmt_paper(ps), fmt(tm["unseen"][0], tm["unseen"][1]),
+                    fmt_paper(pu), "-", "-", "-", "-"])
+        r = lambda v: "" if v is None else round(v, 3)  # noqa: E731
+        csv3.append(["table3", label, "mean", m, "", "default", r(tm["seen"][0]), r(tm["seen"][1]), *(ps or ("", "")),
+                     r(tm["unseen"][0]), r(tm["unseen"][1]), *(pu or ("", "")), "", "", "", "", "", ""])
+    tables["table3"] = {"title": TABLES["table3"]["title"] + " (ours: over the tasks we ran)", "md": md3, "csv": csv3}
+    # Tables 4-7: the paper's rows, matched by run properties
+    for name in ("table4", "table5", "table6", "table7"):
+        md, cs = [], []
+        for prow in TABLES[name]["rows"]:
+            found = cells_for(cells, prow["match"])
+            for cell in found or [None]:
+                label = prow["label"] + (f" [{cell.label.split('[', 1)[1]}" if cell and "[" in cell.label else "")
+                a, b = _row(name, label, cell, prow)
+                md.append(a)
+                cs.append(b)
+        tables[name] = {"title": TABLES[name]["title"], "md": md, "csv": cs, "note": TABLES[name].get("note")}
+    return tables, notes
+
+
+# -- Figure 3 ----------------------------------------------------------------------------------------------------------
+def _history(path: str) -> list[tuple[float, float]]:
+    pts = []
+    try:
+        with open(os.path.join(path, "history.jsonl")) as fh:
+            for line in fh:
+                try:
+                    row = json.loads(line)
+                except ValueError:
+                    continue
+                if row.get("success_rate") is not None:
+                    pts.append((float(row["env_steps"]), 100.0 * float(row["success_rate"])))
+    except OSError:
+        pass
+    return pts
+
+
+def figure3(records: list[RunRecord], path: str) -> str | None:
+    """Training success (the rolling success of finished episodes logged per iteration) against env steps:
+    mean ± std over the seeds of each (method, variant, config) group, one panel per task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    groups: dict[tuple, list[list[tuple[float, float]]]] = {}
+    for rec in records:
+        props_ok = all(rec.props.get(k) == v or (isinstance(v, float) and rec.props.get(k) is not None
+                                                 and math.isclose(rec.props[k], v))
+                       for k, v in PROPERTY_DEFAULTS.items() if not k.startswith("eval_"))
+        label = rec.method + ("" if rec.variant == "default" else f"/{rec.variant}") + ("" if props_ok else "*")
+        groups.setdefault((rec.task, label, rec.config_hash, rec.version), []).append(_history(rec.path))
+    if not groups:
+        return None
+    tasks = [t for t in TASK_TITLES if any(k[0] == t for k in groups)] + sorted(
+        {k[0] for k in groups} - set(TASK_TITLES))
+    ncol = min(3, len(tasks))
+    nrow = math.ceil(len(tasks) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 3.6 * nrow), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        keys = [k for k in groups if k[0] == task]
+        if not any(c for k in keys for c in groups[k]):
+            ax.text(0.5, 0.5, "no finished training episodes yet", ha="center", va="center", transform=ax.transAxes)
+        for key in sorted(keys, key=lambda k: (k[1], k[2])):
+            curves = [c for c in groups[key] if c]
+            if not curves:
+                continue
+            grid = np.unique(np.concatenate([np.array([p[0] for p in c]) for c in curves]))
+            ys = []
+            for c in curves:
+                x, y = np.array([p[0] for p in c]), np.array([p[1] for p in c])
+                yi = np.interp(grid, x, y)
+                yi[(grid < x[0]) | (grid > x[-1])] = np.nan
+                ys.append(yi)
+            ys = np.array(ys)
+            n = np.sum(~np.isnan(ys), axis=0)
+            mean = np.nanmean(np.where(n > 0, ys, 0.0), axis=0)
+            std = np.nanstd(np.where(n > 0, ys, 0.0), axis=0, ddof=0)
+            label = key[1] + (f" [{key[2][:6]}]" if sum(1 for k in keys if k[1] == key[1]) > 1 else "")
+            label += f" (n={len(curves)})"
+            line, = ax.plot(grid / 1e6, mean, label=label, lw=1.4)
+            if len(curves) > 1:
+                ax.fill_between(grid / 1e6, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_title(TASK_TITLES.get(task, task))
+        ax.set_xlabel("env steps (M)")
+        ax.set_ylabel("training success (%)")
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="upper left")
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.axis("off")
+    fig.suptitle("Training success vs env steps (mean ± std over seeds; * = a study setting)", fontsize=10)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return path
+
+
+# -- the report ----------------------------------------------------------------------------------------------------
+def write_report(roots, out: str) -> list[str]:
+    roots = [roots] if isinstance(roots, str) else list(roots)
+    records, notes = find_runs(roots)
+    if not records:
+        raise FileNotFoundError(f"no run folders (with a config.json) below {', '.join(roots)}")
+    cells, cell_notes = build_cells(records)
+    tables, table_notes = build_tables(cells)
+    os.makedirs(out, exist_ok=True)
+    written = []
+    unknown = [r for r in records if r.version == "unknown" and r.results]
+    no_eval = [r for r in records if not r.results]
+    md = [f"# Benchmark report", "",
+          f"{len(records)} run folders below {', '.join(roots)}; {len(cells)} cells. Success rate in %, mean ± std "
+          "(sample std, ddof=1) over seeds of each seed's deterministic success rate; the paper's number "
+          "(4 seeds, 100 episodes per split, Isaac Gym) beside ours. `missing`: no run of ours for that cell.", ""]
+    for name in ("table2", "table3", "table4", "table5", "table6", "table7"):
+        t = tables[name]
+        md += [f"## {t['title']}", ""]
+        if t.get("note"):
+            md += [f"Note: {t['note']}.", ""]
+        md += [_md_table(HEADER, t["md"]), ""]
+        p = os.path.join(out, f"{name}.csv")
+        atomic_write_text(p, _csv(CSV_HEADER, t["csv"]))
+        written.append(p)
+    all_notes = notes + cell_notes + table_notes
+    if unknown:
+        all_notes.append(f"{len(unknown)} run(s) have no bench.json, so their code version is 'unknown' (evaluated "
+                         "by a plain `vtdex eval`; their protocol is that eval's episodes): "
+                         + ", ".join(r.path for r in unknown))
+    if no_eval:
+        all_notes.append(f"{len(no_eval)} run(s) have no evaluation yet (training or unevaluated; only in the "
+                         "figure): " + ", ".join(r.path for r in no_eval))
+    if all_notes:
+        md += ["## Notes", ""] + [f"- {n}" for n in all_notes] + [""]
+    cell_rows = []
+    for c in cells:
+        sm, ss, n = c.stat("seen")
+        um, us, nu = c.stat("unseen")
+        cell_rows.append([c.task, c.method, c.variant, c.condition, c.label, json.dumps(c.props, sort_keys=True),
+                          "" if sm is None else round(sm, 3), "" if ss is None else round(ss, 3),
+                          "" if um is None else round(um, 3), "" if us is None else round(us, 3), max(n, nu),
+                          " ".join(map(str, c.seeds())), c.episodes("seen"), c.episodes("unseen"), c.version,
+                          c.config_hash, " ".join(r.path for r, _ in c.runs)])
+    p = os.path.join(out, "cells.csv")
+    atomic_write_text(p, _csv(["task", "method", "variant", "eval", "label", "properties", "seen_mean", "seen_std",
+                               "unseen_mean", "unseen_std", "n_seeds", "seeds", "episodes_seen", "episodes_unseen",
+                               "version", "config_hash", "runs"], cell_rows))
+    written.append(p)
+    fig = figure3(records, os.path.join(out, "figure3.png"))
+    if fig:
+        md += ["## Figure 3", "", "![Figure 3](figure3.png)", ""]
+        written.append(fig)
+    p = os.path.join(out, "tables.md")
+    atomic_write_text(p, "\n".join(md) + "\n")
+    written.insert(0, p)
+    return written

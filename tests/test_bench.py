@@ -190,6 +190,7 @@ def _stop_cluster(marker: str) -> None:
             return
 
 
+@pytest.mark.slow  # two more Ray nodes: about 35 s on the shared 2-core machine
 def test_two_node_cluster_runs_on_the_second_node(tmp_path):
     ray_bin = os.path.join(os.path.dirname(sys.executable), "ray")
     temp_dir = f"/tmp/vtdex_ray_{os.getpid()}_{secrets.token_hex(3)}"  # short: Ray's socket paths

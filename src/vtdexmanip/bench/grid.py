@@ -24,6 +24,7 @@ A relative ``out`` is relative to the current directory, like every other vtdex 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -160,6 +161,7 @@ class RunSpec:
                 "eval_env_steps": eval_steps, "seconds": seconds}
 
 
+@functools.lru_cache(maxsize=None)
 def _episode_length(task: str) -> int:
     from ..tasks.registry import task_table
 

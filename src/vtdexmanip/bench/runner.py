@@ -95,12 +95,10 @@ def execute_run(spec_dict: dict) -> dict:
     """Train (or resume), evaluate and record one run; the body of the Ray task."""
     spec = RunSpec.from_dict(spec_dict)
     os.makedirs(spec.run_dir, exist_ok=True)
-    try:
-        import ray
+    import ray
 
-        node_id = ray.get_runtime_context().get_node_id()
-    except Exception:  # noqa: BLE001 - outside Ray (direct calls)
-        node_id = None
+    # outside a Ray worker (a direct call) there is no node; asking would start a Ray instance
+    node_id = ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
     lock_fd = os.open(os.path.join(spec.run_dir, LOCK_FILE), os.O_RDWR | os.O_CREAT, 0o644)
     try:
         t_wait = time.time()
@@ -180,12 +178,14 @@ def dry_run(grid: Grid, max_concurrent: int | None, slots: float | None, log=pri
             f"{est['train_env_steps'] / 1e6:7.2f}M steps + eval {est['eval_env_steps'] / 1e3:6.0f}k steps  "
             f"~{_fmt_seconds(est['seconds'])}  [{spec.cpus:g} CPU{', %g GPU' % spec.gpus if spec.gpus else ''}]")
     cpus = grid.specs[0].cpus if grid.specs else 1
-    parallel = max(1, int((slots or os.cpu_count() or 1) // cpus))
+    have = slots or os.cpu_count() or 1
+    parallel = max(1, int(have // cpus))
     if max_concurrent:
         parallel = min(parallel, max_concurrent)
     log(f"estimated cost: {_fmt_seconds(total_s)} of run time in all, {_fmt_seconds(todo_s)} still to do; "
-        f"wall time about {_fmt_seconds(todo_s / parallel)} with {parallel} runs at a time "
-        f"({slots or os.cpu_count()} CPUs / {cpus:g} per run)")
+        f"wall time about {_fmt_seconds(todo_s / parallel)} with {parallel} run{'s' if parallel > 1 else ''} at a "
+        f"time ({have} CPUs / {cpus:g} per run" + (f"; this machine has fewer CPUs than a run asks for: run it "
+                                                  "on a cluster with --address" if cpus > have else "") + ")")
     return {"runs": len(rows), "total_seconds": total_s, "remaining_seconds": todo_s, "parallel": parallel,
             "statuses": {s.name: st for s, _, st in rows}}
 

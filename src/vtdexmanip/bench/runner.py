@@ -9,7 +9,9 @@ Restart rules, so that a grid can be rerun at any time:
 - a run whose ``bench.json`` matches its grid entry (the same fingerprint) is skipped;
 - a run folder holding a run is continued with ``vtdex train --resume`` (same iteration counter, from
   ``checkpoints/latest.pt``);
-- a worker process (or node) that dies makes Ray run the task again (``max_retries``). The training
+- a worker process (or node) that dies makes Ray run the task again (``max_retries``), and so does a
+  training process stopped by a signal (`RunInterrupted`); an error (bad option, missing weights) is
+  reported once and not retried. The training
   child gets SIGTERM when its worker dies (``PR_SET_PDEATHSIG``) and saves ``latest.pt`` after its
   current iteration; the retry waits for it on the run folder's lock (an ``flock`` that the child
   inherits) and resumes from that checkpoint, to the same final iteration.
@@ -40,6 +42,11 @@ SPEC_FILE = "bench_spec.json"
 
 class RunFailed(RuntimeError):
     """A run's training or evaluation process failed (not retried: the same error would come back)."""
+
+
+class RunInterrupted(RuntimeError):
+    """A run's process was stopped by a signal (SIGTERM / SIGINT after saving its checkpoint, or SIGKILL, e.g.
+    the kernel's out-of-memory killer): retried like a lost worker, and the retry resumes the run."""
 
 
 # -- status of a run folder ------------------------------------------------------------------------------------
@@ -88,7 +95,8 @@ def _run_child(argv: list[str], spec: RunSpec, lock_fd: int, what: str) -> None:
     if code != 0:
         with open(log_path) as fh:
             tail = "".join(fh.readlines()[-15:])
-        raise RunFailed(f"{spec.name}: {what} exited with code {code} (log {log_path}):\n{tail}")
+        error = RunInterrupted if code < 0 or code in (130, 128 + signal.SIGTERM) else RunFailed
+        raise error(f"{spec.name}: {what} exited with code {code} (log {log_path}):\n{tail}")
 
 
 def execute_run(spec_dict: dict) -> dict:
@@ -243,7 +251,7 @@ def run_grid(grid: Grid, address: str | None = None, max_concurrent: int | None 
             while queue and len(pending) < limit:
                 spec = queue.pop(0)
                 ref = remote.options(num_cpus=spec.cpus, num_gpus=spec.gpus, resources=spec.custom or None,
-                                     max_retries=spec.max_retries, retry_exceptions=False,
+                                     max_retries=spec.max_retries, retry_exceptions=[RunInterrupted],
                                      name=f"vtdex:{spec.name}").remote(spec.to_dict())
                 pending[ref] = spec
             ready, _ = ray.wait(list(pending), num_returns=1)

@@ -201,3 +201,18 @@ def test_report_matches_study_rows_by_run_properties(tmp_path):
     assert t7["VT-JointPretrain-MaskV"]["n_seeds"] == "2" and t7["VT-JointPretrain"]["n_seeds"] == "0"
     t2 = list(csv.DictReader(open(out / "table2.csv")))
     assert not any(r["method"] == "t_pretrain" and r["n_seeds"] not in ("0", "") for r in t2)
+
+
+def test_resuming_a_folder_trained_with_other_options_is_refused(tmp_path):
+    from vtdexmanip.bench.job import check_resumable
+
+    grid = load_grid(_grid(tmp_path, methods=["t"], seeds=[0],
+                           variants=[{"name": "thr0.5", "train": {"tac_threshold": 0.5}}]))
+    spec = grid.specs[0]
+    os.makedirs(spec.run_dir)
+    with open(os.path.join(spec.run_dir, "config.json"), "w") as fh:
+        json.dump(_config(method="t"), fh)  # trained at 0.01 N
+    with pytest.raises(ValueError, match=r"tactile.threshold: the run has 0.01, the grid asks 0.5"):
+        check_resumable(spec)
+    spec.train["tac_threshold"] = 0.01
+    check_resumable(spec)  # the same options: fine

@@ -11,6 +11,9 @@ def cmd_bench(args) -> int:
 
     if args.max_concurrent is not None and args.max_concurrent < 1:
         raise ValueError(f"--max-concurrent must be >= 1, got {args.max_concurrent}")
+    if args.address and args.num_cpus is not None:
+        raise ValueError("--num-cpus sizes the local Ray; a cluster given with --address has its own CPUs "
+                         "(set them with `ray start --num-cpus`)")
     grid = load_grid(args.grid, out=args.out)
     if args.dry_run:
         dry_run(grid, args.max_concurrent, args.num_cpus)

@@ -14,6 +14,7 @@ A grid file (see ``grids/*.yaml``)::
       - {name: noise0.1, tac_noise: 0.1}
     eval: {episodes: 100, splits: [seen, unseen], num_envs: 50}   # episodes per split and seed
     resources: {cpus: 1, gpus: 0, custom: {}}                     # per run (Ray resources; cpus = threads)
+    table: table2                       # the paper's table the grid is for (informational)
     max_retries: 3                      # re-runs of a run whose worker process or node died
     estimate: {env_steps_per_s: 2000}   # per run, for --dry-run's cost estimate
 
@@ -231,12 +232,13 @@ def _check_train(where: str, train: dict, path: str) -> dict:
                 if len(value) != 2:
                     raise TypeError
                 out[key] = [float(value[0]), float(value[1])]
-            elif kind == "weights":
+            elif kind == "weights":  # absolute: runs start in their own folders, perhaps on other nodes
                 if not isinstance(value, dict):
                     raise TypeError
-                out[key] = {str(k): str(v) for k, v in value.items()}
-            elif kind == "list":
-                out[key] = [str(v) for v in (value if isinstance(value, list) else [value])]
+                out[key] = {str(k): os.path.abspath(os.path.expanduser(str(v))) for k, v in value.items()}
+            elif kind == "list":  # object names, or files PATH[@SCALE] (made absolute)
+                items = [str(v) for v in (value if isinstance(value, list) else [value])]
+                out[key] = [os.path.abspath(v) if os.path.exists(v.rsplit("@", 1)[0]) else v for v in items]
             else:
                 out[key] = str(value)
         except (TypeError, ValueError):

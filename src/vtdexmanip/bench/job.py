@@ -54,6 +54,41 @@ def evaluate_run(spec: RunSpec) -> dict:
     return out
 
 
+def check_resumable(spec: RunSpec) -> None:
+    """Refuse to resume a run folder whose run was trained with other options than the grid now asks for
+    (`vtdex train --resume` keeps the saved options; it checks only task, method, seed, preset, envs)."""
+    from ..rl.train import run_config_from_dir
+
+    cfg = run_config_from_dir(spec.run_dir)
+    t = spec.train
+    want = {"tactile.threshold": t.get("tac_threshold", 0.01), "tactile.noise_std": t.get("tac_noise", 0.0),
+            "tactile.hysteresis": t.get("tac_hysteresis"), "tactile.mask": t.get("mask"),
+            "camera": t.get("camera", "ego"), "action_ema": t.get("action_ema", 1.0),
+            "asymmetric": not t.get("symmetric", False), "privileged": not t.get("no_privileged", False),
+            "bf16": t.get("bf16", False), "random_weights": t.get("random_weights", False)}
+    if "image_size" in t:
+        want["image_size"] = t["image_size"]
+    have = {k: (cfg.tactile.get(k.split(".", 1)[1]) if k.startswith("tactile.") else getattr(cfg, k)) for k in want}
+    bad = []
+    for key, w in want.items():
+        h = have[key]
+        if isinstance(h, (list, tuple)) or isinstance(w, (list, tuple)):
+            same = h is not None and w is not None and [float(x) for x in h] == [float(x) for x in w]
+            same = same or (h is None and w is None)
+        elif isinstance(w, float) or isinstance(h, float):
+            same = h is not None and w is not None and math.isclose(float(h), float(w))
+        else:
+            same = h == w
+        if not same:
+            bad.append(f"{key}: the run has {h!r}, the grid asks {w!r}")
+    if t.get("weights") and {k: os.path.abspath(v) for k, v in t["weights"].items()} != {
+            k: os.path.abspath(v) for k, v in (cfg.weights or {}).items()}:
+        bad.append(f"weights: the run has {cfg.weights!r}, the grid asks {t['weights']!r}")
+    if bad:
+        raise ValueError(f"cannot continue {spec.run_dir} for grid entry {spec.name}: it was trained with other "
+                         "options (" + "; ".join(bad) + "). Move the folder away, or give the grid another out")
+
+
 def main(argv: list[str]) -> int:
     if len(argv) != 3 or argv[0] not in ("run", "eval"):
         print("usage: python -m vtdexmanip.bench.job run|eval RUN_DIR SPEC.json", file=sys.stderr)
@@ -71,6 +106,12 @@ def main(argv: list[str]) -> int:
         from .records import history_last_iteration
 
         resume = os.path.isfile(os.path.join(spec.run_dir, "config.json"))
+        if resume:
+            try:
+                check_resumable(spec)
+            except ValueError as err:
+                print(f"vtdex bench: error: {err}", file=sys.stderr)
+                return 2
         train_argv = ["train"] + spec.train_argv(resume=resume)
         print("vtdex " + " ".join(train_argv), flush=True)
         code = vtdex_main(train_argv)

@@ -210,9 +210,9 @@ def _differences(group: list[Cell]) -> list[str]:
     keys = sorted({k for f in flats for k in f if any(f.get(k) != g.get(k) for g in flats)})
     labels = []
     for c, f in zip(group, flats):
-        parts = [f"{k.split('.')[-1]}={f.get(k)}" for k in keys[:3]]
-        if len(keys) > 3:
-            parts.append(f"+{len(keys) - 3} more")
+        parts = list(dict.fromkeys(f"{k.split('.')[-1]}={f.get(k)}" for k in keys))  # run. and preset. repeat
+        if len(parts) > 3:
+            parts = parts[:3] + [f"+{len(parts) - 3} more"]
         if len({x.version for x in group}) > 1:
             parts.append(f"version {c.version}")
         labels.append(", ".join(parts) or f"config {c.config_hash}")

@@ -1,6 +1,10 @@
 """`vtdex bench` on Ray: a tiny grid on a local Ray with 2 workers (one worker killed mid-run: retried and
 resumed to the same final iteration), a rerun that skips every finished run, and a two-node Ray
 cluster on 127.0.0.1 (head + a second node started as separate processes) with runs on the second node.
+
+The Ray tests are marked slow (on the shared 2-core machine, at a load average of 10-11: the tiny grid
+with its worker kill 65-90 s, the two-node test 35-50 s): `pytest -m slow tests/test_bench.py`. One run
+executed without Ray (train, evaluate, record, skip on a rerun) stays in the default suite.
 """
 
 from __future__ import annotations
@@ -52,6 +56,28 @@ def _history_iterations(run_dir: str) -> list[int]:
         return [json.loads(line)["iteration"] for line in fh if line.strip()]
 
 
+def test_one_run_without_ray_trains_evaluates_records_and_is_skipped_after(tmp_path):
+    from vtdexmanip.bench.runner import execute_run, run_status
+
+    grid = load_grid(str(_write_grid(tmp_path / "one.yaml", tmp_path / "runs", methods=["t"], seeds=[3],
+                                     train={"num_envs": 4, "iterations": 2})))
+    spec = grid.specs[0]
+    assert run_status(spec) == "new"
+    rec = execute_run(spec.to_dict())
+    assert not ray.is_initialized()
+    assert rec["status"] == "done" and rec["iteration"] == 2 and rec["seed"] == 3
+    on_disk = json.load(open(os.path.join(spec.run_dir, BENCH_FILE)))
+    assert on_disk["config_hash"] == rec["config_hash"] and on_disk["version"] == rec["version"]
+    splits = on_disk["eval"]["conditions"]["default"]["splits"]
+    assert splits["seen"]["episodes"] == 5 and splits["unseen"]["episodes"] == 10
+    assert all(0.0 <= s["success_rate"] <= 1.0 for s in splits.values())
+    cfg = json.load(open(os.path.join(spec.run_dir, "config.json")))["run"]
+    assert (cfg["nthread"], cfg["torch_threads"]) == (1, 1)  # threads from the run's 1-CPU share
+    log: list[str] = []
+    summary = run_grid(grid, log=log.append)
+    assert summary["skipped"] == [spec.name] and not ray.is_initialized()
+
+
 @pytest.fixture(scope="module")
 def tiny_grid(tmp_path_factory):
     """The tiny grid, run once on a local Ray with 2 CPUs while one run's worker is killed."""
@@ -87,6 +113,7 @@ def tiny_grid(tmp_path_factory):
             "seconds": time.time() - t0}
 
 
+@pytest.mark.slow
 def test_tiny_grid_runs_every_cell_and_a_killed_worker_resumes(tiny_grid):
     summary, grid = tiny_grid["summary"], tiny_grid["grid"]
     assert summary["failed"] == [] and len(summary["done"]) == 4, tiny_grid["log"]
@@ -114,6 +141,7 @@ def test_tiny_grid_runs_every_cell_and_a_killed_worker_resumes(tiny_grid):
     assert not os.path.exists(f"/proc/{tiny_grid['killed']['pid']}")
 
 
+@pytest.mark.slow
 def test_rerun_skips_finished_runs_without_starting_ray(tiny_grid):
     log: list[str] = []
     t0 = time.time()
@@ -128,6 +156,7 @@ def test_rerun_skips_finished_runs_without_starting_ray(tiny_grid):
     assert {run_status(s) for s in grid2.specs} == {"resume"}
 
 
+@pytest.mark.slow
 def test_report_of_the_tiny_grid_has_four_cells(tiny_grid, tmp_path):
     import csv
 

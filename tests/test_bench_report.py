@@ -104,7 +104,7 @@ def _config(task="bottle_cap", method="base", seed=0, **run):
 
 
 def _run(root: Path, name: str, seen: float, unseen: float, version: str | None = "0.1.0", episodes=(100, 100),
-         history=True, **cfg) -> Path:
+         history=True, conditions=None, **cfg) -> Path:
     d = root / name
     d.mkdir(parents=True)
     config = _config(**cfg)
@@ -116,7 +116,9 @@ def _run(root: Path, name: str, seen: float, unseen: float, version: str | None 
     else:
         (d / "bench.json").write_text(json.dumps({
             "version": version, "variant": "default", "iteration": 3, "config_hash": config_hash(config),
-            "eval": {"conditions": {"default": {"overrides": {}, "splits": splits}}}}))
+            "eval": {"conditions": {"default": {"overrides": {}, "splits": splits}, **{
+                cname: {"overrides": over, "splits": {sp: {"success_rate": rate, "episodes": 100} for sp in splits}}
+                for cname, (over, rate) in (conditions or {}).items()}}}}))
     if history:
         with open(d / "history.jsonl", "w") as fh:
             for it in range(1, 4):
@@ -216,3 +218,22 @@ def test_resuming_a_folder_trained_with_other_options_is_refused(tmp_path):
         check_resumable(spec)
     spec.train["tac_threshold"] = 0.01
     check_resumable(spec)  # the same options: fine
+
+
+def test_report_places_evaluation_conditions_in_the_noise_table(tmp_path):
+    root = tmp_path / "runs"
+    conds = {"noise0.1": ({"tac_noise": 0.1}, 0.3),
+             "hyst-noise0.1": ({"tac_noise": 0.1, "tac_hysteresis": [0.01, 0.5]}, 0.6)}
+    for k in range(2):
+        _run(root, f"vt_{k}", 0.8, 0.7, seed=k, method="vt_joint_pretrain", conditions=conds)
+        _run(root, f"vtn_{k}", 0.8, 0.7, seed=k, method="vt_joint_pretrain", conditions=conds,
+             tactile={"threshold": 0.01, "noise_std": 0.1, "mask": None})
+    out = tmp_path / "rep"
+    write_report(str(root), str(out))
+    t6 = {r["row"]: r for r in csv.DictReader(open(out / "table6.csv"))}
+    assert math.isclose(float(t6["v1 sigma=0.1 N"]["seen_mean"]), 30.0)  # trained clean, noisy deployment
+    assert math.isclose(float(t6["v2 sigma=0.1 N"]["seen_mean"]), 60.0)  # + hysteresis
+    assert t6["v3 sigma=0.1 N"]["n_seeds"] == "2" and t6["v1 sigma=1.0 N"]["n_seeds"] == "0"
+    assert t6["v1 sigma=0.1 N"]["seeds"] == "0 1"
+    t2 = {r["row"]: r for r in csv.DictReader(open(out / "table2.csv"))}
+    assert math.isclose(float(t2["BottleCap Turning / VT-JointPretrain"]["seen_mean"]), 80.0)  # the clean cell

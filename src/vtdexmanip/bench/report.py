@@ -425,12 +425,22 @@ def figure3(records: list[RunRecord], path: str) -> str | None:
     import numpy as np
 
     groups: dict[tuple, list[list[tuple[float, float]]]] = {}
+    first: dict[tuple, RunRecord] = {}
     for rec in records:
         props_ok = all(rec.props.get(k) == v or (isinstance(v, float) and rec.props.get(k) is not None
                                                  and math.isclose(rec.props[k], v))
                        for k, v in PROPERTY_DEFAULTS.items() if not k.startswith("eval_"))
         label = rec.method + ("" if rec.variant == "default" else f"/{rec.variant}") + ("" if props_ok else "*")
-        groups.setdefault((rec.task, label, rec.config_hash, rec.version), []).append(_history(rec.path))
+        key = (rec.task, label, rec.config_hash, rec.version)
+        groups.setdefault(key, []).append(_history(rec.path))
+        first.setdefault(key, rec)
+    names = {}
+    for key in groups:
+        same = [k for k in groups if k[:2] == key[:2]]
+        if len(same) > 1 and key not in names:
+            cells = [Cell(k[0], first[k].method, first[k].variant, "default", {}, k[3], k[2], runs=[(first[k], {})])
+                     for k in same]
+            names.update({k: f"{k[1]} [{d}]" for k, d in zip(same, _differences(cells))})
     if not groups:
         return None
     tasks = [t for t in TASK_TITLES if any(k[0] == t for k in groups)] + sorted(
@@ -457,8 +467,7 @@ def figure3(records: list[RunRecord], path: str) -> str | None:
             n = np.sum(~np.isnan(ys), axis=0)
             mean = np.nanmean(np.where(n > 0, ys, 0.0), axis=0)
             std = np.nanstd(np.where(n > 0, ys, 0.0), axis=0, ddof=0)
-            label = key[1] + (f" [{key[2][:6]}]" if sum(1 for k in keys if k[1] == key[1]) > 1 else "")
-            label += f" (n={len(curves)})"
+            label = names.get(key, key[1]) + f" (n={len(curves)})"
             line, = ax.plot(grid / 1e6, mean, label=label, lw=1.4)
             if len(curves) > 1:
                 ax.fill_between(grid / 1e6, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)

@@ -69,6 +69,8 @@ def test_cli_reports_a_bad_grid_without_a_traceback(tmp_path, capsys):
     assert main(["bench", _grid(tmp_path, tasks=["nope"]), "--dry-run"]) == 2
     assert "unknown task 'nope'" in capsys.readouterr().err
     assert main(["bench", str(tmp_path / "missing.yaml")]) == 2
+    assert main(["bench", _grid(tmp_path), "--address", "127.0.0.1:1"]) == 2  # nobody listens there
+    assert "no Ray cluster answers at 127.0.0.1:1" in capsys.readouterr().err
 
 
 def test_dry_run_lists_runs_and_cost(tmp_path):

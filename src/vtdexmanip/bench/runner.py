@@ -235,7 +235,13 @@ def run_grid(grid: Grid, address: str | None = None, max_concurrent: int | None 
     if not ray.is_initialized():
         kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
         if address:
-            ray.init(address=address, **kwargs)
+            _check_reachable(address)
+            try:
+                ray.init(address=address, **kwargs)
+            except (ConnectionError, RuntimeError) as err:
+                raise ValueError(f"cannot connect to a Ray cluster at {address} ({str(err).splitlines()[0]}); start "
+                                 "one with `ray start --head --port=PORT` (and `ray start --address=HEAD:PORT` on "
+                                 "the other machines), or leave out --address for a local Ray") from None
         else:
             ray.init(address="local", num_cpus=num_cpus, **kwargs)
         started = True
@@ -276,6 +282,19 @@ def run_grid(grid: Grid, address: str | None = None, max_concurrent: int | None 
         if started:
             ray.shutdown()
     return summary
+
+
+def _check_reachable(address: str) -> None:
+    """Fail at once on a HOST:PORT nobody listens on (Ray itself retries for minutes)."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return  # "auto", ray://... : left to Ray
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as err:
+        raise ValueError(f"no Ray cluster answers at {address} ({err}); start one with `ray start --head "
+                         f"--port={port}` (and `ray start --address=HEAD:{port}` on the other machines), or leave "
+                         "out --address for a local Ray") from None
 
 
 def _check_feasible(ray, specs: list[RunSpec]) -> None:

@@ -23,6 +23,13 @@ def _tactile_dict(args) -> dict:
     return out
 
 
+def _add_backend_args(p, default: str | None = "cpu") -> None:
+    p.add_argument("--backend", choices=["cpu", "warp"], default=default,
+                   help="physics: cpu (C MuJoCo, default) or warp (MuJoCo Warp)" if default else
+                   "physics back end (default: the run's)")
+    p.add_argument("--device", default=None, help="Warp device of --backend warp: cpu, cuda, cuda:0 (default: Warp's)")
+
+
 def cmd_tasks(args) -> int:
     from .tasks.registry import task_table
 
@@ -102,7 +109,7 @@ def cmd_train(args) -> int:
                     image_size=args.image_size, render_workers=args.render_workers,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
                     torch_threads=args.torch_threads, action_ema=args.action_ema,
-                    asymmetric=not args.symmetric,
+                    asymmetric=not args.symmetric, backend=args.backend, device=args.device,
                     checkpoint_minutes=2.0 if args.checkpoint_minutes is None else args.checkpoint_minutes)
     run = args.resume or cfg.run_dir()
     try:
@@ -170,7 +177,8 @@ def cmd_eval(args) -> int:
     if args.num_envs is not None and args.num_envs < 1:
         raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
     result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
-                      seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object)
+                      seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object,
+                      backend=args.backend, device=args.device)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -278,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--random-weights", action="store_true", help="untrained encoders (smoke tests only)")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for frozen encoders")
     p.add_argument("--quiet", action="store_true")
+    _add_backend_args(p)
     _tactile_args(p)
     p.set_defaults(func=cmd_train)
 
@@ -298,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tac-noise", type=float, default=None, help="Gaussian force noise at evaluation (N)")
     p.add_argument("--tac-hysteresis", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None)
     p.add_argument("--mask", choices=["vis", "tac"], default=None, help="zero one modality at deployment")
+    _add_backend_args(p, default=None)
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("calibrate", help="calibration card: zero / random / smoothed-random / feasibility success")

@@ -19,7 +19,7 @@ CHOSEN_OBJECTS = "objects"
 
 def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_envs: int | None = None,
              seed: int = 12345, checkpoint: str | None = None, tactile: dict | None = None,
-             objects=None) -> dict:
+             objects=None, backend: str | None = None, device: str | None = None) -> dict:
     """Roll out the mean action until `episodes` episodes per object have finished.
 
     Success is the latched success of each finished episode. `checkpoint` (a file, e.g.
@@ -44,6 +44,8 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     if num_envs is not None and num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     cfg = run_config_from_dir(run_dir)
+    if backend is not None or device is not None:  # physics of the evaluation (default: the run's)
+        cfg = dataclasses.replace(cfg, backend=backend or cfg.backend, device=device or cfg.device)
     state = load_checkpoint(checkpoint or run_dir)
     if state["task"] != cfg.task or state["method"] != cfg.method:
         raise ValueError(f"checkpoint {checkpoint} is for task {state['task']!r} / method {state['method']!r}, "

@@ -120,6 +120,10 @@ class RunConfig:
     """The critic also sees the task's privileged state (the actor keeps the benchmark's inputs)."""
     action_ema: float = 1.0
     """Joint-target smoothing factor (1 = off, the benchmark); see EnvConfig.action_ema."""
+    backend: str = "cpu"
+    """Physics back end: cpu (C MuJoCo) or warp (MuJoCo Warp); see EnvConfig.backend."""
+    device: str | None = None
+    """Warp device of the warp back end (cpu, cuda:0; None: Warp's default)."""
 
     def resolved_preset(self) -> PPOPreset:
         if self.preset not in PRESETS:
@@ -162,14 +166,15 @@ def _json_default(o):
 
 def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthread: int = 0,
              tactile: dict | None = None, objects=None, camera: str | None = None, image_size: int = 224,
-             render_workers: int = 0, action_ema: float = 1.0) -> VTDexEnv:
+             render_workers: int = 0, action_ema: float = 1.0, backend: str = "cpu",
+             device: str | None = None) -> VTDexEnv:
     task = make_task(task_name)
     tac = dict(tactile or {})
     if "hysteresis" in tac and tac["hysteresis"] is not None:
         tac["hysteresis"] = tuple(tac["hysteresis"])
     cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread, tactile=TactileConfig(**tac),
                     objects=tuple(objects) if objects else None, camera=camera, image_size=image_size,
-                    render_workers=render_workers, action_ema=action_ema)
+                    render_workers=render_workers, action_ema=action_ema, backend=backend, device=device)
     return VTDexEnv(task, cfg)
 
 
@@ -183,7 +188,8 @@ def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "s
     env = make_env(config.task, num_envs, seed, split, config.nthread,
                    config.tactile if tactile is None else tactile, objects,
                    camera=config.camera if method.needs_images else None, image_size=size,
-                   render_workers=config.render_workers, action_ema=config.action_ema)
+                   render_workers=config.render_workers, action_ema=config.action_ema,
+                   backend=config.backend, device=config.device)
     pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
     groups = policy_groups(config.method, type(env.task), config.privileged)
     critic = critic_groups(groups, config.asymmetric)

@@ -20,7 +20,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ..sim.batch import BatchSim
+from ..sim.backend import make_sim
 from ..sim.hand import NUM_PADS, hand_names
 from ..tactile import TactileConfig, TactileModel
 
@@ -50,6 +50,10 @@ class EnvConfig:
     """0 renders in this process; k > 0 spreads rendering over k worker processes (one GL context each)."""
     action_ema: float = 1.0
     """Joint-target smoothing: target = a * new + (1 - a) * previous target; 1 = off (the benchmark)."""
+    backend: str = "cpu"
+    """Physics back end: "cpu" (C MuJoCo, `mujoco.batch`) or "warp" (MuJoCo Warp); see `sim/backend.py`."""
+    device: str | None = None
+    """Device of the warp back end ("cpu", "cuda:0"; None: Warp's default); the cpu back end takes None / "cpu"."""
 
 
 class Task:
@@ -170,7 +174,8 @@ class VTDexEnv(VectorEnv):
         self.object_models = [task.build_spec(o, cfg).compile() for o in objects]
         _check_same_layout(self.object_models, objects, task.name)
         models = [self.object_models[k] for k in self.object_index]
-        self.sim = BatchSim(models, nthread=cfg.nthread, outputs=tuple(task.sim_outputs))
+        self.sim = make_sim(cfg.backend, models, nthread=cfg.nthread, outputs=tuple(task.sim_outputs),
+                            device=cfg.device)
         self.model = self.object_models[0]
 
         self._resolve_hand()

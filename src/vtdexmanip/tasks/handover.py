@@ -151,7 +151,7 @@ class HandoverConfig:
 
 
 class HandoverTask(Task):
-    sim_outputs = ("site_xpos", "xpos", "xquat")
+    sim_outputs = ("site_xpos", "xpos", "xquat", "qfrc_actuator")
     name = "handover"
     gym_id = "VTDex-Handover-v0"
     title = "Bimanual Hand-over"
@@ -303,7 +303,7 @@ class HandoverTask(Task):
         self.obj_vel_adr = (m.sensor_adr[m.sensor("object_linvel").id], m.sensor_adr[m.sensor("object_angvel").id])
         self.touch_adr = {p: np.array([m.sensor_adr[m.sensor(s).id] for s in hand_names(p)["touch_sensors"]])
                           for p in HANDS}
-        self.qfrc_actuator = env.sim.batch.bind("qfrc_actuator")
+        self.qfrc_actuator = env.sim["qfrc_actuator"]
         self.start_pos = np.array([self.start_position(o) for o in env.objects])[env.object_index]
         self.goal_pos = np.array([self.goal_position(o) for o in env.objects])[env.object_index]
         self.nominal_distance = goal_distance(self.start_pos, self.goal_pos)

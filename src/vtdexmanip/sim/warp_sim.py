@@ -11,6 +11,8 @@ kernels are fixed per model) split the worlds into *structure groups*: one `mujo
 group of worlds whose objects agree on them. BottleCap is one group; Faucet and Lever have 2-4 (their
 hidden geom slots collide on a different bit); the three free-object tasks, whose objects are different
 primitives, one group per geom-type signature. Each group is stepped by its own kernel launches.
+MuJoCo Warp computes the poses of static geoms (bodies welded to the world: a bottle, a faucet base)
+once, in `put_data`, from one MjData; each world's are set from its own object model here.
 
 State on the host. Task code is numpy today, so the task-facing arrays (`qpos`, `qvel`, `ctrl`, `mocap_*`,
 `sensordata` and the task's outputs) are float64 host mirrors with `BatchSim`'s shapes. `step` pushes the
@@ -125,7 +127,19 @@ class _Group:
                                               "in mujoco_warp.put_model; it cannot be set per world from the object models")
                 dst.assign(wp.array(rows.astype(first.dtype), dtype=dst.dtype, device=device))
             data = mujoco.MjData(template)
+            mujoco.mj_kinematics(template, data)
             self.d = mjw.put_data(template, data, nworld=self.nworld, naconmax=nconmax * self.nworld, njmax=njmax)
+            # MuJoCo Warp computes the poses of static geoms (bodies welded to the world) once, in put_data,
+            # from one MjData: set every world's from its own object model (bottles, faucet and lever bases
+            # differ in size and placement per world)
+            xpos, xmat = [], []
+            for m in mine:
+                di = mujoco.MjData(m)
+                mujoco.mj_kinematics(m, di)
+                xpos.append(di.geom_xpos.copy())
+                xmat.append(di.geom_xmat.reshape(-1, 3, 3).copy())
+            self.d.geom_xpos.assign(wp.array(np.stack(xpos).astype(np.float32), dtype=wp.vec3, device=device))
+            self.d.geom_xmat.assign(wp.array(np.stack(xmat).astype(np.float32), dtype=wp.mat33, device=device))
         self._graphs: dict[int, object] = {}
 
     def array(self, name: str):

@@ -197,13 +197,14 @@ class WarpSim:
     """N simulations as MuJoCo Warp worlds; the interface of `BatchSim` (see `sim/backend.py`).
 
     `device`: a Warp device ("cpu", "cuda", "cuda:0"; default: Warp's default device). `nconmax`: contacts
-    allocated per world (the buffer is shared by a group's worlds); `njmax`: constraint rows per world.
+    allocated per world (the buffer is shared by a group's worlds); `njmax`: constraint rows per world
+    (default nv + 4 nconmax + 32).
     An overflow of either is counted as a warning of that world (the env then resets it, as for C MuJoCo's
     warnings) and named in a RuntimeWarning.
     """
 
     def __init__(self, models: list[mujoco.MjModel], nthread: int = 0, outputs: tuple[str, ...] = (),
-                 device: str | None = None, nconmax: int = 48, njmax: int = 256):
+                 device: str | None = None, nconmax: int = 48, njmax: int | None = None):
         if not models:
             raise ValueError("WarpSim needs at least one model")
         wp, mjw = _require_warp()
@@ -214,6 +215,7 @@ class WarpSim:
         self.model = self.models[0]
         self.nsim = len(self.models)
         self._nthread = nthread
+        njmax = self.model.nv + 4 * nconmax + 32 if njmax is None else njmax
         groups, self.per_world_fields, self.structural_fields = structure_groups(self.models, _batchable_fields(mjw))
         self.groups = [_Group(wp, mjw, self.models, ids, self.per_world_fields, self.device, nconmax, njmax)
                        for ids in groups]

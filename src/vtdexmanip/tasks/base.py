@@ -54,6 +54,10 @@ class EnvConfig:
     """Physics back end: "cpu" (C MuJoCo, `mujoco.batch`) or "warp" (MuJoCo Warp); see `sim/backend.py`."""
     device: str | None = None
     """Device of the warp back end ("cpu", "cuda:0"; None: Warp's default); the cpu back end takes None / "cpu"."""
+    warp_nconmax: int = 48
+    """warp back end: contacts allocated per world (one buffer per structure group)."""
+    warp_njmax: int | None = None
+    """warp back end: constraint rows per world (None: nv + 4 * warp_nconmax + 32)."""
 
 
 class Task:
@@ -174,8 +178,9 @@ class VTDexEnv(VectorEnv):
         self.object_models = [task.build_spec(o, cfg).compile() for o in objects]
         _check_same_layout(self.object_models, objects, task.name)
         models = [self.object_models[k] for k in self.object_index]
+        warp_options = {"nconmax": cfg.warp_nconmax, "njmax": cfg.warp_njmax} if cfg.backend == "warp" else {}
         self.sim = make_sim(cfg.backend, models, nthread=cfg.nthread, outputs=tuple(task.sim_outputs),
-                            device=cfg.device)
+                            device=cfg.device, **warp_options)
         self.model = self.object_models[0]
 
         self._resolve_hand()

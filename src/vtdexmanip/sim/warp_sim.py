@@ -45,6 +45,12 @@ _UNUSED_BY_WARP = frozenset({
 })
 
 
+def _solver_limits():
+    from mujoco_warp import OverflowType
+
+    return OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS
+
+
 def _require_warp():
     try:
         import mujoco_warp as mjw
@@ -104,6 +110,9 @@ def structure_groups(models: list[mujoco.MjModel], batchable: set[str]) -> tuple
     return [np.array(ids) for ids in keys.values()], per_world, structural
 
 
+SOLVER_LIMITS = None  # OverflowType.ITERATIONS | LS_ITERATIONS, set on first use (warp imported lazily)
+
+
 class _Group:
     """One mujoco_warp Model + Data running the worlds `ids` of the WarpSim."""
 
@@ -117,6 +126,9 @@ class _Group:
         fields = [f for f in per_world if any(not np.array_equal(getattr(m, f), getattr(template, f)) for m in mine[1:])]
         with wp.ScopedDevice(device):
             self.m = mjw.put_model(template, batch_sizes={f: self.nworld for f in fields})
+            # solver iteration limits are not buffer overflows (C MuJoCo stops at its limits silently too):
+            # no per-step print; they are counted in WarpSim.solver_limit_counts
+            self.m.opt.warn_overflow = int(self.m.opt.warn_overflow) & ~int(SOLVER_LIMITS)
             for f in fields:
                 dst = getattr(self.m, f)
                 tail = dst.shape[1:] + tuple(getattr(dst.dtype, "_shape_", ()))
@@ -209,6 +221,8 @@ class WarpSim:
             raise ValueError("WarpSim needs at least one model")
         wp, mjw = _require_warp()
         wp.init()
+        global SOLVER_LIMITS
+        SOLVER_LIMITS = _solver_limits()
         self.wp, self.mjw = wp, mjw
         self.device = wp.get_device(device)
         self.models = list(models)
@@ -235,7 +249,8 @@ class WarpSim:
         self.outputs = {name: self._host[name] for name in ("sensordata",) + tuple(outputs)}
         self.failed = np.zeros(self.nsim, dtype=bool)
         self._warnings = np.zeros(self.nsim, dtype=np.int64)
-        self._overflow_seen = 0
+        self.solver_limit_counts = np.zeros(self.nsim, dtype=np.int64)
+        """Steps per world in which Warp's solver hit its iteration or line-search limit (not a failure)."""
         # per-world defaults for reset (each world's own object model)
         self._qpos0 = np.stack([m.qpos0 for m in self.models])
         mocap_bodies = [np.flatnonzero(m.body_mocapid >= 0) for m in self.models]
@@ -328,18 +343,21 @@ class WarpSim:
                 g.pull(name, host)
 
     def _check_overflow(self) -> None:
+        limits = int(SOLVER_LIMITS)
         for g in self.groups:
             flags = g.take_overflow()
-            if flags.any():
-                bad = g.ids[flags != 0]
+            if not flags.any():
+                continue
+            self.solver_limit_counts[g.ids[(flags & limits) != 0]] += 1
+            buffers = flags & ~limits
+            if buffers.any():
+                bad = g.ids[buffers != 0]
                 self._warnings[bad] += 1
-                self._overflow_seen += len(bad)
                 import warnings
 
                 from mujoco_warp import OverflowType
 
-                kinds = sorted({OverflowType(int(f)).name or str(int(f)) for f in flags[flags != 0]})
+                kinds = sorted({OverflowType(int(f)).name or str(int(f)) for f in buffers[buffers != 0]})
                 warnings.warn(f"warp back end: buffer overflow {kinds} in world(s) {bad[:10].tolist()}; raise "
-                              "WarpSim(nconmax=..., njmax=...) (EnvConfig.warp_nconmax / warp_njmax)",
+                              "EnvConfig.warp_nconmax / warp_njmax (WarpSim(nconmax=..., njmax=...))",
                               RuntimeWarning, stacklevel=3)
-

@@ -48,3 +48,48 @@ def test_structure_groups_per_task():
     for ids in groups:
         types = {models[i].geom_type.tobytes() for i in ids}
         assert len(types) == 1
+
+
+def test_cli_backend_options():
+    from vtdexmanip.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--backend", "warp", "--device", "cpu"])
+    assert (args.backend, args.device) == ("warp", "cpu")
+    assert build_parser().parse_args(["train"]).backend == "cpu"
+    assert build_parser().parse_args(["eval", "runs/x"]).backend is None  # eval: the run's own back end
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--backend", "gpu"])
+
+
+@pytest.mark.warp
+def test_warp_sim_interface():
+    """WarpSim's state, reset, snapshot and device views (Warp CPU device; kernels as the parity test's)."""
+    pytest.importorskip("mujoco_warp")
+    import mujoco
+
+    from vtdexmanip.sim.warp_sim import WarpSim
+
+    models = _models("bottle_cap")[:2]
+    with pytest.raises(NotImplementedError, match="no mujoco_warp Data counterpart"):
+        WarpSim(models, outputs=("not_a_field",), device="cpu")
+    sim = WarpSim(models, outputs=("site_xpos",), device="cpu")
+    assert sim.qpos.shape == (2, models[0].nq) and sim["site_xpos"].shape == (2, models[0].nsite, 3)
+    np.testing.assert_allclose(sim.qpos, np.stack([m.qpos0 for m in models]))
+    sim.qpos[1, 0] = 0.1
+    sim.forward()
+    state = sim.get_state()
+    sim.step(2)
+    assert not np.allclose(sim.get_state()["qpos"], state["qpos"])
+    sim.set_state(state)  # back to the saved state, derived fields recomputed
+    np.testing.assert_allclose(sim.qpos, state["qpos"])
+    data = sim.get_data(1)  # a C MuJoCo snapshot of world 1 at that state
+    assert data.qpos[0] == pytest.approx(0.1)
+    ref = mujoco.MjData(models[1])
+    ref.qpos[:] = state["qpos"][1]
+    mujoco.mj_kinematics(models[1], ref)
+    np.testing.assert_allclose(sim["site_xpos"][1], ref.site_xpos, atol=1e-5)
+    views = sim.torch_views("qpos")  # zero-copy: the device array's memory
+    assert len(views) == 1 and tuple(views[0].shape) == sim.qpos.shape
+    np.testing.assert_allclose(views[0].numpy(), sim.qpos, atol=1e-6)
+    sim.reset([1])
+    np.testing.assert_allclose(sim.qpos[1], models[1].qpos0)

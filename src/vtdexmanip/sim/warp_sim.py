@@ -257,8 +257,8 @@ class WarpSim:
         order = [b[np.argsort(m.body_mocapid[b])] for b, m in zip(mocap_bodies, self.models)]
         self._mocap_pos0 = np.stack([m.body_pos[o] for m, o in zip(self.models, order)])
         self._mocap_quat0 = np.stack([m.body_quat[o] for m, o in zip(self.models, order)])
-        self.reset(np.arange(self.nsim))
-        self._pull_all()
+        self.reset(np.arange(self.nsim))  # each world's own defaults (put_data tiles the first model's)
+        self._push_state()
 
     # -- BatchSim interface -----------------------------------------------------------------------
     @property

@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: demo test install bench clean test-gpu-parity
+.PHONY: demo test install bench clean
 
 LOCK := requirements.lock
 
@@ -27,6 +27,7 @@ test: $(BIN)/vtdex
 	$(BIN)/python -m pytest -q
 
 # MuJoCo Warp back end against C MuJoCo on Warp's CPU device (kernels compile on the first run).
+.PHONY: test-gpu-parity
 test-gpu-parity: $(BIN)/vtdex
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -s -m warp tests/test_warp_parity.py
 

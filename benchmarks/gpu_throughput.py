@@ -9,8 +9,11 @@ back end (C MuJoCo, `mujoco.batch`) on the same task and N. Prints one JSON obje
     python benchmarks/gpu_throughput.py --device cuda --worlds 1024 4096 16384      # on a GPU
     python benchmarks/gpu_throughput.py --device cpu --worlds 4 16 --steps 20 --cpu-baseline
 
-Vision (224x224 images from mujoco_warp's batch renderer into a frozen ViT-S in bf16) is not measured
-yet: the env's renderer is the EGL one of the cpu back end (see the report of issue 13).
+``--vision`` adds end-to-end steps/s with images: after every env step each structure group renders its
+worlds' camera (``--camera``, ``--image-size`` square, RGB) with mujoco_warp's ray-traced batch renderer,
+and the images go, as torch tensors on the Warp device (`wp.to_torch`, no host copy), through a frozen
+ViT-S/16 (timm, random weights: the cost is the architecture's) under bf16 autocast. The env itself still
+renders nothing (camera None): this measures the GPU vision path that the env does not use yet.
 """
 
 from __future__ import annotations
@@ -55,6 +58,51 @@ def raw_warp_rate(env: VTDexEnv, steps: int, rng) -> float:
     return steps * env.num_envs / (time.perf_counter() - t0)
 
 
+class WarpVision:
+    """Batch renderer contexts (one per structure group) + a frozen ViT-S in bf16 on the Warp device."""
+
+    def __init__(self, env: VTDexEnv, camera: str, size: int, bf16: bool = True):
+        import timm
+        import torch
+
+        sim = env.sim
+        self.sim, self.wp, self.mjw, self.torch = sim, sim.wp, sim.mjw, torch
+        self.tdevice = "cuda" if sim.device.is_cuda else "cpu"
+        with self.wp.ScopedDevice(sim.device):
+            self.contexts = [sim.mjw.create_render_context(g.template, nworld=g.nworld, cam_res=(size, size),
+                                                           render_rgb=True, render_depth=False, cam_active=[camera])
+                             for g in sim.groups]
+            self.rgb = [self.wp.zeros((g.nworld, size, size), dtype=self.wp.vec3) for g in sim.groups]
+        self.encoder = timm.create_model("vit_small_patch16_224", pretrained=False, num_classes=0,
+                                         img_size=size).to(self.tdevice).eval()
+        self.bf16 = bf16
+
+    def features(self):
+        torch, wp, mjw = self.torch, self.wp, self.mjw
+        feats = []
+        with wp.ScopedDevice(self.sim.device):
+            for g, rc, rgb in zip(self.sim.groups, self.contexts, self.rgb):
+                mjw.refit_bvh(g.m, g.d, rc)
+                mjw.render(g.m, g.d, rc)
+                mjw.get_rgb(rc, 0, rgb)
+                x = wp.to_torch(rgb).permute(0, 3, 1, 2)  # (n, 3, H, W) float, zero-copy
+                with torch.inference_mode(), torch.autocast(self.tdevice, dtype=torch.bfloat16, enabled=self.bf16):
+                    feats.append(self.encoder(x))
+        return feats
+
+
+def vision_rate(env: VTDexEnv, vision: WarpVision, steps: int, rng) -> float:
+    actions = rng.uniform(-1, 1, size=(steps + 1, env.num_envs, env.num_actions))
+    env.step(actions[0])
+    vision.features()  # compiles the render kernels outside the timing
+    t0 = time.perf_counter()
+    for i in range(steps):
+        env.step(actions[i + 1])
+        feats = vision.features()
+    float(feats[0].float().sum())  # waits for the device
+    return steps * env.num_envs / (time.perf_counter() - t0)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="bottle_cap")
@@ -64,7 +112,11 @@ def main(argv=None) -> int:
     p.add_argument("--cpu-baseline", action="store_true", help="also the cpu back end on the same task and N")
     p.add_argument("--threads", type=int, default=0, help="threads of the cpu baseline (0 = all cores)")
     p.add_argument("--nconmax", type=int, default=48)
-    p.add_argument("--njmax", type=int, default=256)
+    p.add_argument("--njmax", type=int, default=None)
+    p.add_argument("--vision", action="store_true", help="also env steps/s with batch-rendered images + ViT-S bf16")
+    p.add_argument("--camera", default="ego")
+    p.add_argument("--image-size", type=int, default=224)
+    p.add_argument("--vision-steps", type=int, default=None, help="timed steps with vision (default --steps)")
     args = p.parse_args(argv)
 
     import warp as wp
@@ -75,14 +127,21 @@ def main(argv=None) -> int:
     for n in args.worlds:
         rng = np.random.default_rng(0)
         t = time.perf_counter()
-        env = VTDexEnv(make_task(args.task), EnvConfig(num_envs=n, backend="warp", device=device, nthread=args.threads))
-        env.sim.groups  # noqa: B018
+        env = VTDexEnv(make_task(args.task), EnvConfig(num_envs=n, backend="warp", device=device, nthread=args.threads,
+                                                       warp_nconmax=args.nconmax, warp_njmax=args.njmax))
         env.reset(seed=0)
         build = time.perf_counter() - t
         row = {"worlds": n, "groups": env.sim.ngroups, "build_s": round(build, 2)}
         row["env_steps_per_s"] = env_rate(env, args.steps, rng)
         row["raw_warp_steps_per_s"] = raw_warp_rate(env, args.steps, rng)
         row["ratio_env_to_raw"] = row["env_steps_per_s"] / row["raw_warp_steps_per_s"]
+        if args.vision:
+            t = time.perf_counter()
+            vision = WarpVision(env, args.camera, args.image_size)
+            row["vision_build_s"] = round(time.perf_counter() - t, 2)
+            row["vision_env_steps_per_s"] = vision_rate(env, vision, args.vision_steps or args.steps, rng)
+            row["vision_ratio_to_raw"] = row["vision_env_steps_per_s"] / row["raw_warp_steps_per_s"]
+            row["image_size"] = args.image_size
         env.close()
         if args.cpu_baseline:
             cpu = VTDexEnv(make_task(args.task), EnvConfig(num_envs=n, nthread=args.threads))
@@ -93,8 +152,7 @@ def main(argv=None) -> int:
         rows.append(row)
         print(json.dumps(row), flush=True)
     out = {"task": args.task, "device": device, "host": platform.processor() or platform.machine(),
-           "steps": args.steps, "substeps": 2, "results": rows,
-           "vision": "not measured: batch renderer + frozen ViT-S path not wired into the env yet"}
+           "steps": args.steps, "substeps": 2, "results": rows}
     print(json.dumps(out, indent=2))
     return 0
 

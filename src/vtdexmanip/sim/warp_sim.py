@@ -122,6 +122,8 @@ class _Group:
         self.nworld = len(ids)
         mine = [models[i] for i in ids]
         template = mine[0]
+        self.template = template
+        """The group's first MjModel (its put_model template; e.g. for mujoco_warp.create_render_context)."""
         # per-world rows only where this group's models differ (fewer specialised kernels)
         fields = [f for f in per_world if any(not np.array_equal(getattr(m, f), getattr(template, f)) for m in mine[1:])]
         with wp.ScopedDevice(device):

@@ -26,6 +26,11 @@ demo: $(BIN)/vtdex
 test: $(BIN)/vtdex
 	$(BIN)/python -m pytest -q
 
+# MuJoCo Warp back end against C MuJoCo on Warp's CPU device (kernels compile on the first run).
+.PHONY: test-gpu-parity
+test-gpu-parity: $(BIN)/vtdex
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -s -m warp tests/test_warp_parity.py tests/test_warp_backend.py
+
 bench: $(BIN)/vtdex
 	$(BIN)/python benchmarks/sim_throughput.py
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 
 
@@ -21,6 +22,13 @@ def _tactile_dict(args) -> dict:
     if args.tac_hysteresis:
         out["hysteresis"] = tuple(args.tac_hysteresis)
     return out
+
+
+def _add_backend_args(p, default: str | None = "cpu") -> None:
+    p.add_argument("--backend", choices=["cpu", "warp"], default=default,
+                   help="physics: cpu (C MuJoCo, default) or warp (MuJoCo Warp)" if default else
+                   "physics back end (default: the run's)")
+    p.add_argument("--device", default=None, help="Warp device of --backend warp: cpu, cuda, cuda:0 (default: Warp's)")
 
 
 def cmd_tasks(args) -> int:
@@ -105,7 +113,7 @@ def cmd_train(args) -> int:
                     image_size=args.image_size, render_workers=args.render_workers,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
                     torch_threads=args.torch_threads, action_ema=args.action_ema,
-                    asymmetric=not args.symmetric, dr=_dr_dict(args),
+                    asymmetric=not args.symmetric, backend=args.backend, device=args.device, dr=_dr_dict(args),
                     checkpoint_minutes=2.0 if args.checkpoint_minutes is None else args.checkpoint_minutes)
     run = args.resume or cfg.run_dir()
     try:
@@ -197,7 +205,8 @@ def cmd_eval(args) -> int:
     if args.num_envs is not None and args.num_envs < 1:
         raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
     result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
-                      seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object)
+                      seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object,
+                      backend=args.backend, device=args.device)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -234,11 +243,37 @@ def cmd_calibrate(args) -> int:
     from .calibrate import calibrate, card_markdown, write_card
 
     quiet = args.json
-    card = calibrate(args.task, episodes=args.episodes, seed=args.seed, feasibility=args.feasibility,
-                     feasibility_episodes=args.feasibility_episodes, generations=args.generations,
-                     population=args.population, nthread=args.threads,
-                     log=(lambda *a, **k: None) if quiet else print)
     command = "vtdex calibrate " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [f"--task {args.task}"])
+    existing = None
+    if args.feasibility_only:
+        if not args.out:
+            print("vtdex calibrate: --feasibility-only adds to the card in --out DIR; give --out", file=sys.stderr)
+            return 2
+        path = os.path.join(args.out, f"{args.task}.json")
+        if not os.path.exists(path):
+            print(f"vtdex calibrate: no card {path} to add feasibility to; run without --feasibility-only first",
+                  file=sys.stderr)
+            return 2
+        with open(path) as f:
+            existing = json.load(f)
+        existing["feasibility_command"] = command
+        if "command" not in existing:  # cards written before the command was stored: read it from the Markdown
+            md = os.path.join(args.out, f"{args.task}.md")
+            m = re.search(r"Produced by `([^`]+)`", open(md).read()) if os.path.exists(md) else None
+            if m:
+                existing["command"] = m.group(1)
+        command = existing.get("command", command)
+    objects = tuple(o for o in (args.objects or "").split(",") if o) or None
+    try:
+        card = calibrate(args.task, episodes=args.episodes, seed=args.seed, feasibility=args.feasibility,
+                         feasibility_episodes=args.feasibility_episodes, generations=args.generations,
+                         population=args.population, nthread=args.threads, resets=args.resets,
+                         horizon=args.horizon, objects=objects, card=existing,
+                         log=(lambda *a, **k: None) if quiet else print)
+    except ValueError as e:
+        print(f"vtdex calibrate: {e}", file=sys.stderr)
+        return 2
+    card.setdefault("command", command)
     if args.out:
         js, md = write_card(card, args.out, command)
         if not quiet:
@@ -355,6 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dr-set", action="append", default=None, metavar="KEY=VALUE",
                    help="change one DR setting, e.g. object_mass=0.5,1.5, friction=none, action_noise=0.03")
     p.add_argument("--quiet", action="store_true")
+    _add_backend_args(p)
     _tactile_args(p)
     p.set_defaults(func=cmd_train)
 
@@ -375,6 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tac-noise", type=float, default=None, help="Gaussian force noise at evaluation (N)")
     p.add_argument("--tac-hysteresis", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None)
     p.add_argument("--mask", choices=["vis", "tac"], default=None, help="zero one modality at deployment")
+    _add_backend_args(p, default=None)
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("calibrate", help="calibration card: zero / random / smoothed-random / feasibility success")
@@ -385,6 +422,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--feasibility-episodes", type=int, default=10, help="replays of the found motion per object")
     p.add_argument("--generations", type=int, default=8)
     p.add_argument("--population", type=int, default=32)
+    p.add_argument("--resets", type=int, default=4, help="noisy resets per candidate in the feasibility search")
+    p.add_argument("--horizon", type=int, default=None, help="search horizon in steps (default: episode length)")
+    p.add_argument("--objects", default=None, help="comma-separated objects to search (default: all)")
+    p.add_argument("--feasibility-only", action="store_true",
+                   help="only run the feasibility search and merge it into the existing card in --out")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
     p.add_argument("--out", default=None, help="folder for <task>.json and <task>.md (e.g. docs/calibration)")
     p.add_argument("--json", action="store_true")
@@ -458,6 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_rehearse)
     from .data.cli import register as _reg_data; _reg_data(sub)  # noqa: E702
     from .pretrain.cli import register as _reg_pretrain; _reg_pretrain(sub)  # noqa: E702
+    from .bench.cli import register as _reg_bench; _reg_bench(sub)  # noqa: E702  (bench, report)
     return parser
 
 

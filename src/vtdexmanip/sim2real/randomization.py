@@ -116,6 +116,9 @@ class RandomizedEnv(VTDexEnv):
         self.dr = dr if isinstance(dr, DRConfig) else DRConfig.from_dict(dr)
         self.dr.validate()
         config = copy.copy(config) if config is not None else EnvConfig()
+        if getattr(config, "backend", "cpu") != "cpu":
+            raise ValueError(f"domain randomization (--dr) needs the cpu physics back end (per-env MjModel copies); "
+                             f"got backend {config.backend!r}: train with --backend cpu or without --dr")
         if self.dr.tactile_noise > 0 and config.tactile.noise_std == 0:
             config.tactile = dataclasses.replace(config.tactile, noise_std=self.dr.tactile_noise)
         if self.dr.object_colors and config.camera is not None and config.render_workers > 0:

@@ -32,8 +32,8 @@ def _student(teacher, out, iterations, **kw):
                    torch_threads=1, num_steps_per_env=4, gradient_length=2, **kw)
 
 
-def test_student_learns_from_the_teacher_resumes_exactly_and_is_a_run(teacher, tmp_path, monkeypatch):
-    full = _student(teacher, tmp_path / "full", 2)
+def test_student_learns_from_the_teacher_and_is_a_run_eval_reads(teacher, tmp_path, monkeypatch):
+    full = _student(teacher, tmp_path / "full", 1)
     # the teacher's weights are the teacher run's, frozen
     t_state = load_checkpoint(teacher)["alg"]["actor_state_dict"]
     for k, v in full.alg.teacher.state_dict().items():
@@ -42,21 +42,30 @@ def test_student_learns_from_the_teacher_resumes_exactly_and_is_a_run(teacher, t
     cfg = json.loads((tmp_path / "full" / "config.json").read_text())
     assert cfg["run"]["method"] == "v_t" and cfg["distill"]["teacher"].endswith("teacher")
     rows = [json.loads(x) for x in (tmp_path / "full" / "history.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in rows] == [1, 2] and rows[-1]["loss/behavior"] > 0
-    # resume: 1 iteration + 1 more equals 2 straight
-    _student(teacher, tmp_path / "part", 1)
-    resumed = distill(None, None, resume=str(tmp_path / "part"), quiet=True, iterations=2)
-    assert resumed.iteration == 2
-    a, b = full.alg.get_policy().state_dict(), resumed.alg.get_policy().state_dict()
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    assert [r["iteration"] for r in rows] == [1] and rows[-1]["loss/behavior"] > 0
+    assert rows[-1]["action_mse_to_teacher"] > 0
     # eval reads a student run like any other (nominal simulator, no augmentation); a 3-step episode here
     from vtdexmanip.rl.evaluate import evaluate
     from vtdexmanip.tasks.bottle_cap import BottleCapTask
 
     monkeypatch.setattr(BottleCapTask, "episode_length", 3)
     res = evaluate(str(tmp_path / "full"), episodes=1, num_envs=1, objects=["water_500ml"])
-    assert res["method"] == "v_t" and res["splits"]["objects"]["episodes"] == 1 and res["iteration"] == 2
+    assert res["method"] == "v_t" and res["splits"]["objects"]["episodes"] == 1 and res["iteration"] == 1
+    # a PPO resume of a student run names the right command
+    assert main(["train", "--resume", str(tmp_path / "full")]) == 2
+
+
+@pytest.mark.slow
+def test_distillation_resumes_bit_identically(teacher, tmp_path):
+    full = _student(teacher, tmp_path / "full", 2)
+    _student(teacher, tmp_path / "part", 1)
+    resumed = distill(None, None, resume=str(tmp_path / "part"), quiet=True, iterations=2)
+    assert resumed.iteration == 2
+    a, b = full.alg.get_policy().state_dict(), resumed.alg.get_policy().state_dict()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0)
+    rows = [json.loads(x) for x in (tmp_path / "part" / "history.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2]
 
 
 def test_bad_teachers_and_students_are_refused(teacher, tmp_path, capsys):

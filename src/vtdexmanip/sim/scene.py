@@ -20,6 +20,12 @@ HAND_PALM_SURFACE_Y = -0.0011  # palm collision box face: palm body at y=+0.01, 
 # these settings turns it 0.00 rad under the old ones (same actions replayed).
 CONTACT_CONE = "elliptic"
 IMPRATIO = 10.0
+FREE_OBJECT_ITERATIONS = 100
+FREE_OBJECT_LS_ITERATIONS = 50
+"""Solver iterations of the tasks with a free object resting on the hand or the table (table and in-hand
+reorientation). With the default 30 / 15 the solver can stop unconverged in an impact of the object on the
+palm or a finger and leave it spinning at 50-120 rad/s for a step, which the spin reward term pays for;
+100 / 50 converges (measured under random actions, docs/deviations.md 45)."""
 _CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 
 

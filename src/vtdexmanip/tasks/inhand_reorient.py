@@ -126,6 +126,9 @@ def yaw_term(psi: np.ndarray, mode: str = "signed", cap: float = math.pi) -> np.
 @dataclass
 class InHandReorientConfig:
     episode_length: int = 600
+    solver_iterations: int = scene.FREE_OBJECT_ITERATIONS
+    """Newton iterations (line search: `solver_ls_iterations`); fewer leave spurious spins (sim/scene.py)."""
+    solver_ls_iterations: int = scene.FREE_OBJECT_LS_ITERATIONS
     distance_weight: float = 10.0
     yaw_weight: float = 1.0
     yaw_reward: str = "signed"
@@ -197,7 +200,8 @@ class InHandReorientTask(FreeObjectState, Task):
 
     def build_spec(self, obj, env_config: EnvConfig) -> mujoco.MjSpec:
         cfg = self.config
-        spec = scene.new_scene(env_config.timestep)
+        spec = scene.new_scene(env_config.timestep, iterations=cfg.solver_iterations,
+                               ls_iterations=cfg.solver_ls_iterations)
         spec.stat.center = list(self.palm_point())
         start = self.object_start(obj)
         add_object_body(spec, obj, start, cfg.friction)

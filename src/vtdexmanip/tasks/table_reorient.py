@@ -50,6 +50,9 @@ def rotation_term(rot: np.ndarray, eps: float = 0.1) -> np.ndarray:
 @dataclass
 class TableReorientConfig:
     episode_length: int = 600
+    solver_iterations: int = scene.FREE_OBJECT_ITERATIONS
+    """Newton iterations (line search: `solver_ls_iterations`); fewer leave spurious spins (sim/scene.py)."""
+    solver_ls_iterations: int = scene.FREE_OBJECT_LS_ITERATIONS
     distance_weight: float = 10.0
     rotation_weight: float = 1.0
     rotation_eps: float = 0.1
@@ -124,7 +127,8 @@ class TableReorientTask(FreeObjectState, Task):
 
     def build_spec(self, obj, env_config: EnvConfig) -> mujoco.MjSpec:
         cfg = self.config
-        spec = scene.new_scene(env_config.timestep)
+        spec = scene.new_scene(env_config.timestep, iterations=cfg.solver_iterations,
+                               ls_iterations=cfg.solver_ls_iterations)
         scene.add_table(spec, friction=cfg.friction)
         add_object_body(spec, obj, self.object_start(obj), cfg.friction)
         # the goal pose lives in a geom-less mocap body: part of the simulation state (saved, restored)

@@ -94,7 +94,7 @@ def test_reward_terms_match_hand_computation():
     env.sim.qpos[:, env.task.cap_q] = [0.5, 7.5, 2.0]
     env.sim.qvel[:, env.task.cap_d] = [1.0, -20.0, 3.0]
     env.sim.forward()
-    terms = env.task.reward_terms(env)
+    terms = env.reward_terms()
     np.testing.assert_allclose(terms["angle"], 0.5 * np.array([0.5, 7.0, 2.0]))
     touching = env.task.pads_on_cap(env).any(axis=1)
     np.testing.assert_allclose(terms["velocity"], [1.0 if touching[0] else 0.0, -10.0, 3.0 if touching[2] else 0.0])
@@ -167,8 +167,8 @@ def test_touch_gate_counts_pad_pushes_and_ignores_untouched_ones():
     assert pads[0].any() and not pads[1].any()
     for speed in (2.0, -2.0):
         env.sim.qvel[:, env.task.cap_d] = speed
-        terms = env.task.reward_terms(env)
-        v = terms["velocity"] / env.task.config.velocity_weight
+        terms = env.reward_terms()
+        v = terms["velocity"] / env.task.config.reward_scales["velocity"]
         if speed > 0:  # a forward turn counts only while a pad touches the cap
             assert v[0] == pytest.approx(speed) and v[1] == 0.0
         else:  # turning back is always penalised (the benchmark's rule)

@@ -196,7 +196,7 @@ def test_faucet_reward_terms_match_hand_computation():
     env.sim.qvel[:, dq] = [1.0, -20.0, 3.0, 12.0, 0.0]
     env.sim.forward()
     env.success_buf[:] = [False, False, False, False, True]
-    terms = env.task.reward_terms(env)
+    terms = env.reward_terms()
     np.testing.assert_allclose(terms["angle"], 0.5 * np.array([0.5, 7.0, 2.0, 0.0, 6.1]))
     np.testing.assert_allclose(terms["velocity"], [1.0, -10.0, 3.0, 10.0, 0.0])
     np.testing.assert_allclose(terms["success"], [0, 0, 0, 0, 5.0])
@@ -272,7 +272,7 @@ def test_lever_reward_terms_match_hand_computation():
     env.sim.qvel[:, ds] = vel
     env.sim.forward()
     env.success_buf[:] = [False, False, False, False, True]
-    terms = env.task.reward_terms(env)
+    terms = env.reward_terms()
     tips = hand_names("rh/")["tip_sites"]
     for i in range(5):
         m = env.object_models[env.object_index[i]]

@@ -178,7 +178,7 @@ def test_reward_matches_hand_computation():
         env.sim.mocap_quat[i, t.goal_mocap] = quat_about(axis, angles_goal[i])
     env.sim.mocap_quat[2, t.goal_mocap] *= -1.0  # q and -q are the same orientation
     env.sim.forward()
-    terms = t.reward_terms(env)
+    terms = env.reward_terms()
     dist = np.linalg.norm(offsets, axis=1)
     rot = np.abs(angles_obj - angles_goal)
     np.testing.assert_allclose(terms["goal"], np.exp(-0.2 * (50 * dist + rot)), rtol=1e-9)

@@ -168,7 +168,7 @@ def test_table_reward_terms_match_hand_computation():
     for i in range(3):
         set_object(env, i, pos=goal_pos[i] + offsets[i], quat=quats[i], vel=[0.1, 0, 0] + body_omega[i])
     env.last_actions[:] = np.linspace(-1, 1, 60).reshape(3, 20)
-    terms = t.reward_terms(env)
+    terms = env.reward_terms()
     d = np.array([0.01, 0.02, 0.05])
     np.testing.assert_allclose(terms["distance"], -10 * d, atol=1e-12)
     rot = []
@@ -184,7 +184,7 @@ def test_table_reward_terms_match_hand_computation():
     np.testing.assert_allclose(terms["spin"], [3.0, -10.0, 2.0], atol=1e-9)
     _check_common_terms(env, terms, t.object_pos(env)[:, 2])
     env.success_buf[:] = [True, False, False]
-    assert t.reward_terms(env)["success"].tolist() == [250.0, 0.0, 0.0]
+    assert env.reward_terms()["success"].tolist() == [250.0, 0.0, 0.0]
     np.testing.assert_allclose(t.progress(env), math.pi - np.array(rot), atol=1e-6)
     assert set(terms) == {"distance", "rotation", "action", "spin", "tip_height", "success"}
 
@@ -198,7 +198,7 @@ def test_inhand_reward_terms_match_hand_computation():
         set_object(env, i, pos=start[i] + [0.0, 0.03, 0.0], quat=quat_mul(yaw_quat(yaws[i]), init[i]),
                    vel=[0, 0, 0, 0, 0, 12.0 if i == 0 else 1.0])
     env.last_actions[:] = 0.5
-    terms = t.reward_terms(env)
+    terms = env.reward_terms()
     np.testing.assert_allclose(terms["distance"], -10 * 0.03, atol=1e-12)
     np.testing.assert_allclose(terms["yaw"], yaws, atol=1e-9)
     np.testing.assert_allclose(terms["spin"], [10.0, 1.0, 1.0], atol=1e-9)  # body z stays world z under yaw

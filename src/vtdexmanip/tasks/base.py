@@ -5,7 +5,13 @@ reset, reward terms as named functions and its success / termination rule. `VTDe
 does the rest for all tasks alike: it compiles one model per object, steps all envs with
 one `mujoco.batch.Batch` call per policy step, maps actions to joint targets, builds the
 observation groups (proprio, tactile bits, tactile forces, privileged state), latches
-success, resets finished envs in the same step, and recovers from unstable simulations.
+success, scales, logs and sums the reward terms, resets finished envs in the same step,
+and recovers from unstable simulations.
+
+Rewards: a task returns its own terms unscaled (`Task.reward_terms`); the env adds the two
+terms every task shares ("action": minus the squared action, "success": 1 while success is
+latched), multiplies each term by the task config's ``reward_scales[name]`` and sums them in
+the order of that dict. A task config holds ``episode_length`` and ``reward_scales``.
 """
 
 from __future__ import annotations
@@ -52,13 +58,49 @@ class EnvConfig:
     """Joint-target smoothing: target = a * new + (1 - a) * previous target; 1 = off (the benchmark)."""
 
 
+SHARED_TERMS = ("action", "success")
+"""Reward terms the env computes for every task; a task uses one by giving it a scale in ``reward_scales``."""
+
+
+def action_term(actions: np.ndarray) -> np.ndarray:
+    """Minus the squared action, summed over the action dimensions."""
+    return -np.sum(np.asarray(actions, dtype=np.float64) ** 2, axis=1)
+
+
+def success_term(success: np.ndarray) -> np.ndarray:
+    """1 while success is latched, else 0."""
+    return np.asarray(success).astype(np.float64)
+
+
+class _FromConfig:
+    """A task attribute read from its config: ``task.config.<name>`` on an instance, the default config's
+    value on the class (so that ``BottleCapTask.episode_length`` still answers). Not settable: change the
+    config instead, so that there is one source."""
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __get__(self, obj, cls=None):
+        config = obj.config if obj is not None else cls.default_config()
+        return getattr(config, self.name)
+
+    def __set__(self, obj, value):
+        raise AttributeError(f"{type(obj).__name__}.{self.name} comes from the task config: set "
+                             f"config.{self.name} instead")
+
+
 class Task:
-    """Base class of a task. Subclasses fill the class attributes and the hooks."""
+    """Base class of a task. Subclasses fill the class attributes and the hooks.
+
+    The task's config (a dataclass) must have ``episode_length`` (policy steps) and ``reward_scales``
+    (term name -> scale, one entry per term of `reward_terms` plus any of `SHARED_TERMS` used).
+    """
 
     name: ClassVar[str]
     gym_id: ClassVar[str]
     title: ClassVar[str]
-    episode_length: ClassVar[int]
+    episode_length = _FromConfig()
+    """Policy steps per episode: ``config.episode_length``."""
     hand_prefixes: ClassVar[tuple[str, ...]] = ("rh/",)
     tactile_hand: ClassVar[str] = "rh/"
     progress_label: ClassVar[str] = "progress"
@@ -91,6 +133,7 @@ class Task:
         raise NotImplementedError
 
     def reward_terms(self, env: "VTDexEnv") -> dict[str, np.ndarray]:  # pragma: no cover - abstract
+        """The task's own reward terms, unscaled, by name (the env adds the `SHARED_TERMS` and scales all)."""
         raise NotImplementedError
 
     def success(self, env: "VTDexEnv") -> np.ndarray:  # pragma: no cover - abstract
@@ -154,7 +197,7 @@ class VTDexEnv(VectorEnv):
         if cfg.substeps < 1 or not (0 < cfg.timestep <= 0.02):
             raise ValueError(f"need substeps >= 1 and 0 < timestep <= 0.02 s, got {cfg.substeps}, {cfg.timestep}")
         self.num_envs = cfg.num_envs
-        self.episode_length = task.episode_length
+        self.episode_length = int(task.config.episode_length)
         self.policy_dt = cfg.timestep * cfg.substeps
 
         objects = list(task.objects(cfg.split))
@@ -263,7 +306,7 @@ class VTDexEnv(VectorEnv):
         self.progress_buf += 1
 
         self.success_buf |= self.task.success(self) & ~unstable  # latched before the reward reads it
-        terms = self.task.reward_terms(self)
+        terms = self.reward_terms()
         reward = np.sum(list(terms.values()), axis=0) if terms else np.zeros(self.num_envs)
         reward = np.where(unstable, 0.0, reward)
         terminated = self.task.terminated(self) & ~unstable
@@ -299,6 +342,31 @@ class VTDexEnv(VectorEnv):
         self._obs = obs
         self._last_episode = info.get("episode")
         return self._copy_obs(obs), reward.astype(np.float32), terminated, truncated, info
+
+    def reward_terms(self) -> dict[str, np.ndarray]:
+        """Every reward term of the current state, scaled by ``task.config.reward_scales``, in that dict's order
+        (the step reward is their sum; `step` also reports them as ``info["reward_terms"]``)."""
+        scales = self.task.config.reward_scales
+        terms = self.task.reward_terms(self)
+        if terms.keys() - scales.keys() or scales.keys() - terms.keys() - set(SHARED_TERMS):
+            raise ValueError(f"{self.task.name}: reward_scales {sorted(scales)} must name each reward term of the "
+                             f"task {sorted(terms)} once, plus any of {list(SHARED_TERMS)}")
+        if "action" in scales:
+            terms["action"] = action_term(self.last_actions)
+        if "success" in scales:
+            terms["success"] = success_term(self.success_buf)
+        return {k: scale * terms[k] for k, scale in scales.items()}
+
+    @property
+    def last_episode(self) -> dict[str, np.ndarray] | None:
+        """``info["episode"]`` of the last step (ids, return, length, success, progress_max, object, unstable of
+        the envs that finished in it), or None when no episode finished in it."""
+        return self._last_episode
+
+    @property
+    def observations(self) -> dict[str, np.ndarray] | None:
+        """A copy of the current observation (what the last `reset` / `step` returned; None before a reset)."""
+        return None if self._obs is None else self._copy_obs(self._obs)
 
     def close_extras(self, **kwargs):
         if self.renderer is not None:

@@ -11,7 +11,7 @@ Success: theta > 6 rad (latched). Termination: theta > 6.15 rad; timeout at 500 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -27,13 +27,11 @@ from .common import angle_term, tip_height_term
 @dataclass
 class BottleCapConfig:
     episode_length: int = 500
-    angle_weight: float = 0.5
+    reward_scales: dict[str, float] = field(default_factory=lambda: {
+        "angle": 0.5, "velocity": 1.0, "tip_height": 0.5, "action": 0.0, "success": 5.0})
+    """Scale of each reward term (the env multiplies and sums them in this order)."""
     angle_cap: float = 7.0
-    velocity_weight: float = 1.0
     velocity_clip: float = 10.0
-    tip_weight: float = 0.5
-    action_weight: float = 0.0
-    success_bonus: float = 5.0
     success_angle: float = 6.0
     terminate_angle: float = 6.15
     touch_gate: bool = True
@@ -53,7 +51,6 @@ class BottleCapTask(Task):
     name = "bottle_cap"
     gym_id = "VTDex-BottleCap-v0"
     title = "BottleCap Turning"
-    episode_length = 500
     progress_label = "max cap angle (rad)"
 
     @classmethod
@@ -139,12 +136,9 @@ class BottleCapTask(Task):
         cfg = self.config
         theta, dtheta = self.cap_angle(env), self.cap_velocity(env)
         return {
-            "angle": cfg.angle_weight * angle_term(theta, cfg.angle_cap),
-            "velocity": cfg.velocity_weight * velocity_term(dtheta, self.pads_on_cap(env), cfg.velocity_clip,
-                                                            cfg.touch_gate),
-            "tip_height": cfg.tip_weight * tip_height_term(env.tip_positions()[:, :, 2], self.cap_center_z),
-            "action": -cfg.action_weight * np.sum(env.last_actions.astype(np.float64) ** 2, axis=1),
-            "success": cfg.success_bonus * env.success_buf.astype(np.float64),
+            "angle": angle_term(theta, cfg.angle_cap),
+            "velocity": velocity_term(dtheta, self.pads_on_cap(env), cfg.velocity_clip, cfg.touch_gate),
+            "tip_height": tip_height_term(env.tip_positions()[:, :, 2], self.cap_center_z),
         }
 
     def success(self, env: VTDexEnv) -> np.ndarray:

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 
 from ..sim.quat import quat_rotate
-from .base import VTDexEnv
+from .base import VTDexEnv, action_term  # noqa: F401  (action_term: the env applies it; kept here by name)
 
 # Palm-frame facts from the hand model (mount frame, metres): the palm's collision box spans
 # x in [-0.043, 0.043], z in [0.279, 0.377]; its palmar face is at y = -0.0011 (the pads stand
@@ -84,10 +84,6 @@ def tip_height_term(tip_z: np.ndarray, target_z: np.ndarray) -> np.ndarray:
 
 def distance_term(d_xy: np.ndarray) -> np.ndarray:
     return -np.asarray(d_xy, dtype=float)
-
-
-def action_term(actions: np.ndarray) -> np.ndarray:
-    return -np.sum(np.asarray(actions, dtype=np.float64) ** 2, axis=1)
 
 
 def spin_term(omega_z: np.ndarray, clip: float = 10.0) -> np.ndarray:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -35,13 +35,11 @@ BOX = mujoco.mjtGeom.mjGEOM_BOX
 @dataclass
 class FaucetConfig:
     episode_length: int = 500
-    angle_weight: float = 0.5
+    reward_scales: dict[str, float] = field(default_factory=lambda: {
+        "angle": 0.5, "velocity": 1.0, "tip_height": 0.5, "action": 0.0, "success": 5.0})
+    """Scale of each reward term (the env multiplies and sums them in this order)."""
     angle_cap: float = 7.0
-    velocity_weight: float = 1.0
     velocity_clip: float = 10.0
-    tip_weight: float = 0.5
-    action_weight: float = 0.0
-    success_bonus: float = 5.0
     success_angle: float = 6.0
     terminate_angle: float = 6.15
     handle_damping: float = 0.5
@@ -99,7 +97,6 @@ class FaucetTask(Task):
     name = "faucet"
     gym_id = "VTDex-Faucet-v0"
     title = "Faucet Screwing"
-    episode_length = 500
     progress_label = "max handle angle (rad)"
 
     @classmethod
@@ -247,11 +244,9 @@ class FaucetTask(Task):
         cfg = self.config
         theta, dtheta = self.handle_angle(env), self.handle_velocity(env)
         return {
-            "angle": cfg.angle_weight * angle_term(theta, cfg.angle_cap),
-            "velocity": cfg.velocity_weight * velocity_term(dtheta, cfg.velocity_clip),
-            "tip_height": cfg.tip_weight * tip_height_term(env.tip_positions()[:, :, 2], self.grip_z),
-            "action": -cfg.action_weight * np.sum(env.last_actions.astype(np.float64) ** 2, axis=1),
-            "success": cfg.success_bonus * env.success_buf.astype(np.float64),
+            "angle": angle_term(theta, cfg.angle_cap),
+            "velocity": velocity_term(dtheta, cfg.velocity_clip),
+            "tip_height": tip_height_term(env.tip_positions()[:, :, 2], self.grip_z),
         }
 
     def success(self, env: VTDexEnv) -> np.ndarray:

@@ -12,7 +12,7 @@ rot_dist)); success: within 3 cm of the goal (latched); termination: the object 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -101,10 +101,6 @@ def goal_reward(dist: np.ndarray, rot_dist: np.ndarray, dist_scale: float = 50.0
     return np.exp(-temperature * (dist_scale * np.asarray(dist) + rot_scale * np.asarray(rot_dist)))
 
 
-def success_term(success: np.ndarray, bonus: float) -> np.ndarray:
-    return bonus * np.asarray(success, dtype=np.float64)
-
-
 # -- scene helpers -----------------------------------------------------------------------------------------
 def palm_up_rotation(yaw: float) -> np.ndarray:
     """Rotation (hand frame -> world) of a palm-up hand: palm normal +z, fingers along rot_z(yaw) @ -y."""
@@ -122,12 +118,13 @@ def mat_to_quat(mat: np.ndarray) -> np.ndarray:
 @dataclass
 class HandoverConfig:
     episode_length: int = 75
+    reward_scales: dict[str, float] = field(default_factory=lambda: {"goal": 1.0, "success": 0.0})
+    """Scale of each reward term (the env multiplies and sums them in this order). The original's +250
+    success bonus never fires (its condition is dist <= 0): 0 by default."""
     dist_scale: float = 50.0
     rot_scale: float = 1.0
     temperature: float = 0.2
     success_tolerance: float = 0.03
-    success_bonus: float = 0.0
-    """The original's +250 bonus never fires (its condition is dist <= 0); none by default."""
     fall_margin: float = 0.29
     """Termination when the object is this far below the palm surface (the original: 0.49 - 0.2)."""
     mount_height: float = 0.49
@@ -155,15 +152,10 @@ class HandoverTask(Task):
     name = "handover"
     gym_id = "VTDex-Handover-v0"
     title = "Bimanual Hand-over"
-    episode_length = 75
     hand_prefixes = HANDS
     tactile_hand = RECEIVER
     actor_privileged = True
     progress_label = "fraction of the start-goal distance covered"
-
-    def __init__(self, config: HandoverConfig | None = None):
-        super().__init__(config)
-        self.episode_length = self.config.episode_length
 
     @classmethod
     def default_config(cls) -> HandoverConfig:
@@ -351,7 +343,6 @@ class HandoverTask(Task):
         rot = rotation_distance(self.object_quat(env), self.goal_quat(env))
         return {
             "goal": goal_reward(self.goal_dist(env), rot, cfg.dist_scale, cfg.rot_scale, cfg.temperature),
-            "success": success_term(env.success_buf, cfg.success_bonus),
         }
 
     def success(self, env: VTDexEnv) -> np.ndarray:
@@ -385,4 +376,4 @@ class HandoverTask(Task):
 
 
 __all__ = ["HandoverConfig", "HandoverTask", "UserHandoverObject", "PRIVILEGED_DIM", "goal_distance", "goal_reward",
-           "success_term", "quat_about", "random_xy_quat"]
+           "quat_about", "random_xy_quat"]

@@ -62,7 +62,7 @@ unseen split and the same fixed geom layout.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import mujoco
@@ -74,7 +74,7 @@ from ..sim.objects.shapes import OBJECT_FRICTION, ShapeObject, add_object_body, 
 from ..sim.quat import quat_conj, quat_mul, tilt_cos, yaw_quat
 from ..sim.user_objects import UserObject, load_user_object
 from .base import EnvConfig, Task, VTDexEnv
-from .common import (PALM_CENTER, FreeObjectState, action_term, distance_term, mount_pose, spin_term,
+from .common import (PALM_CENTER, FreeObjectState, distance_term, mount_pose, spin_term,
                      tip_height_term)
 
 PALM_UP_ROT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # fingers +x, thumb -y, palm +z
@@ -126,14 +126,11 @@ def yaw_term(psi: np.ndarray, mode: str = "signed", cap: float = math.pi) -> np.
 @dataclass
 class InHandReorientConfig:
     episode_length: int = 600
-    distance_weight: float = 10.0
-    yaw_weight: float = 1.0
+    reward_scales: dict[str, float] = field(default_factory=lambda: {
+        "distance": 10.0, "yaw": 1.0, "action": 0.0002, "tip_height": 0.25, "spin": 1.0, "success": 250.0})
+    """Scale of each reward term (the env multiplies and sums them in this order)."""
     yaw_reward: str = "signed"
-    action_weight: float = 0.0002
-    tip_weight: float = 0.25
-    spin_weight: float = 1.0
     spin_clip: float = 10.0
-    success_bonus: float = 250.0
     success_yaw: float = 3.0
     """rad: psi above this (anticlockwise from above) is success."""
     max_drift: float = 0.04
@@ -164,16 +161,11 @@ class InHandReorientTask(FreeObjectState, Task):
     name = "inhand_reorient"
     gym_id = "VTDex-InHandReorient-v0"
     title = "In-hand Reorientation"
-    episode_length = 600
     progress_label = "max yaw psi (rad)"
 
     @classmethod
     def default_config(cls) -> InHandReorientConfig:
         return InHandReorientConfig()
-
-    def __init__(self, config=None):
-        super().__init__(config)
-        self.episode_length = self.config.episode_length
 
     def objects(self, split: str) -> tuple[ShapeObject, ...]:
         objs = inhand_objects(split)
@@ -278,12 +270,10 @@ class InHandReorientTask(FreeObjectState, Task):
     def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:
         cfg = self.config
         return {
-            "distance": cfg.distance_weight * distance_term(self.xy_distance(env)),
-            "yaw": cfg.yaw_weight * yaw_term(self.yaw(env), cfg.yaw_reward),
-            "action": cfg.action_weight * action_term(env.last_actions),
-            "tip_height": cfg.tip_weight * tip_height_term(env.tip_positions()[:, :, 2], self.object_pos(env)[:, 2]),
-            "spin": cfg.spin_weight * spin_term(self.object_angvel(env)[:, 2], cfg.spin_clip),
-            "success": cfg.success_bonus * env.success_buf.astype(np.float64),
+            "distance": distance_term(self.xy_distance(env)),
+            "yaw": yaw_term(self.yaw(env), cfg.yaw_reward),
+            "tip_height": tip_height_term(env.tip_positions()[:, :, 2], self.object_pos(env)[:, 2]),
+            "spin": spin_term(self.object_angvel(env)[:, 2], cfg.spin_clip),
         }
 
     def success(self, env: VTDexEnv) -> np.ndarray:

@@ -16,7 +16,7 @@ Success: s > 0.15 m (latched). Reset: s > 0.17 m, d_f >= 1.5 m, or timeout at 25
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -90,13 +90,14 @@ class UserMechanism:
 @dataclass
 class LeverConfig:
     episode_length: int = 250
+    reward_scales: dict[str, float] = field(default_factory=lambda: {
+        "up": 1.0, "fingers": 1.0, "palm": 1.0, "success": 5.0})
+    """Scale of each reward term (the env multiplies and sums them in this order)."""
     up_velocity_weight: float = 2.0
-    finger_weight: float = 1.0
-    palm_weight: float = 1.0
+    """The weight of ds/dt inside the `up` term (s + 2 ds/dt)."""
     distance_scale: float = 10.0
     far_distance: float = 1.5
     """d_f at or beyond which the `up` term is zero and the episode resets (m, summed over 5 tips)."""
-    success_bonus: float = 5.0
     success_position: float = 0.15
     reset_position: float = 0.17
     slide_range: tuple[float, float] = (-0.016, 0.2)
@@ -123,7 +124,6 @@ class LeverTask(Task):
     name = "lever"
     gym_id = "VTDex-Lever-v0"
     title = "Lever Sliding"
-    episode_length = 250
     progress_label = "max slider position (m)"
 
     @classmethod
@@ -256,9 +256,8 @@ class LeverTask(Task):
         return {
             "up": up_term(self.slider_position(env), self.slider_velocity(env), d_f, cfg.far_distance,
                           cfg.up_velocity_weight),
-            "fingers": cfg.finger_weight * proximity_term(d_f, cfg.distance_scale),
-            "palm": cfg.palm_weight * proximity_term(d_p, cfg.distance_scale),
-            "success": cfg.success_bonus * env.success_buf.astype(np.float64),
+            "fingers": proximity_term(d_f, cfg.distance_scale),
+            "palm": proximity_term(d_p, cfg.distance_scale),
         }
 
     def success(self, env: VTDexEnv) -> np.ndarray:

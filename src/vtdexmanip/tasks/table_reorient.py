@@ -27,7 +27,7 @@ the loader, the hand height from its bounding box).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -38,7 +38,7 @@ from ..sim.objects.shapes import OBJECT_FRICTION, ShapeObject, add_object_body, 
 from ..sim.quat import quat_mul, rotation_distance, tilt_cos, yaw_quat
 from ..sim.user_objects import UserObject, load_user_object
 from .base import EnvConfig, Task, VTDexEnv
-from .common import (KNUCKLE_MID, FreeObjectState, action_term, distance_term, mount_pose, spin_term,
+from .common import (KNUCKLE_MID, FreeObjectState, distance_term, mount_pose, spin_term,
                      tip_height_term)
 
 # -- reward terms (the ones shared with the in-hand task are in tasks/common.py) --------------------------------
@@ -50,14 +50,11 @@ def rotation_term(rot: np.ndarray, eps: float = 0.1) -> np.ndarray:
 @dataclass
 class TableReorientConfig:
     episode_length: int = 600
-    distance_weight: float = 10.0
-    rotation_weight: float = 1.0
+    reward_scales: dict[str, float] = field(default_factory=lambda: {
+        "distance": 10.0, "rotation": 1.0, "action": 0.0002, "spin": 1.0, "tip_height": 0.25, "success": 250.0})
+    """Scale of each reward term (the env multiplies and sums them in this order)."""
     rotation_eps: float = 0.1
-    action_weight: float = 0.0002
-    spin_weight: float = 1.0
     spin_clip: float = 10.0
-    tip_weight: float = 0.25
-    success_bonus: float = 250.0
     success_tolerance: float = 0.1
     """rad: |rot| at or below this is success."""
     goal_yaw: float = math.pi
@@ -91,16 +88,11 @@ class TableReorientTask(FreeObjectState, Task):
     name = "table_reorient"
     gym_id = "VTDex-TableReorient-v0"
     title = "Table Reorientation"
-    episode_length = 600
     progress_label = "rotation progress pi - |rot| (rad)"
 
     @classmethod
     def default_config(cls) -> TableReorientConfig:
         return TableReorientConfig()
-
-    def __init__(self, config=None):
-        super().__init__(config)
-        self.episode_length = self.config.episode_length
 
     def objects(self, split: str) -> tuple[ShapeObject, ...]:
         objs = shape_objects(split)
@@ -189,12 +181,10 @@ class TableReorientTask(FreeObjectState, Task):
     def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:
         cfg = self.config
         return {
-            "distance": cfg.distance_weight * distance_term(self.xy_distance(env)),
-            "rotation": cfg.rotation_weight * rotation_term(self.rotation_error(env), cfg.rotation_eps),
-            "action": cfg.action_weight * action_term(env.last_actions),
-            "spin": cfg.spin_weight * spin_term(self.object_angvel(env)[:, 2], cfg.spin_clip),
-            "tip_height": cfg.tip_weight * tip_height_term(env.tip_positions()[:, :, 2], self.object_pos(env)[:, 2]),
-            "success": cfg.success_bonus * env.success_buf.astype(np.float64),
+            "distance": distance_term(self.xy_distance(env)),
+            "rotation": rotation_term(self.rotation_error(env), cfg.rotation_eps),
+            "spin": spin_term(self.object_angvel(env)[:, 2], cfg.spin_clip),
+            "tip_height": tip_height_term(env.tip_positions()[:, :, 2], self.object_pos(env)[:, 2]),
         }
 
     def success(self, env: VTDexEnv) -> np.ndarray:

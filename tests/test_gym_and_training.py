@@ -99,7 +99,8 @@ def test_eval_writes_json(tmp_path, monkeypatch):
     train(_small(tmp_path / "r", 1), quiet=True)
     from vtdexmanip.tasks import bottle_cap
 
-    monkeypatch.setattr(bottle_cap.BottleCapTask, "episode_length", 20)
+    monkeypatch.setattr(bottle_cap.BottleCapTask, "default_config",
+                        classmethod(lambda cls: bottle_cap.BottleCapConfig(episode_length=20)))
     assert main(["eval", str(tmp_path / "r"), "--episodes", "2", "--json"]) == 0
     result = json.loads((tmp_path / "r" / "eval.json").read_text())
     assert set(result["splits"]) == {"seen", "unseen"}

@@ -3,24 +3,39 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
 
+from .tactile import TactileConfig
 
-def _tactile_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--tac-threshold", type=float, default=0.01, help="pad force threshold in N (default 0.01)")
-    p.add_argument("--tac-noise", type=float, default=0.0, help="Gaussian noise sigma on pad forces, N")
+
+def _tactile_args(p: argparse.ArgumentParser, *, override: bool = False) -> None:
+    """The tactile options, declared once: `train` (unset ones take `TactileConfig`'s defaults) and `eval`
+    (``override``: unset ones keep the run's)."""
+    d = TactileConfig()
+    default = (lambda _v: "the run's") if override else (lambda v: v)
+    p.add_argument("--tac-threshold", type=float, default=None,
+                   help=f"pad force threshold in N (default {default(d.threshold)})")
+    p.add_argument("--tac-noise", type=float, default=None,
+                   help=f"Gaussian noise sigma on pad forces, N (default {default(d.noise_std)})")
     p.add_argument("--tac-hysteresis", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None,
                    help="hysteresis thresholds in N (replaces --tac-threshold)")
-    p.add_argument("--mask", choices=["vis", "tac"], default=None, help="zero one modality")
+    p.add_argument("--mask", choices=["vis", "tac"], default=None,
+                   help="zero one modality" + (" at deployment" if override else ""))
 
 
-def _tactile_dict(args) -> dict:
-    out = {"threshold": args.tac_threshold, "noise_std": args.tac_noise, "mask": args.mask}
-    if args.tac_hysteresis:
-        out["hysteresis"] = tuple(args.tac_hysteresis)
-    return out
+def _tactile_given(args) -> dict:
+    """The tactile options given on the command line, as `TactileConfig` fields."""
+    given = {"threshold": args.tac_threshold, "noise_std": args.tac_noise,
+             "hysteresis": tuple(args.tac_hysteresis) if args.tac_hysteresis else None, "mask": args.mask}
+    return {k: v for k, v in given.items() if v is not None}
+
+
+def _tactile_config(args, base: TactileConfig | None = None) -> TactileConfig:
+    """`base` (default: `TactileConfig()`) with the tactile options given on the command line."""
+    return dataclasses.replace(base or TactileConfig(), **_tactile_given(args))
 
 
 def cmd_tasks(args) -> int:
@@ -96,7 +111,7 @@ def cmd_train(args) -> int:
                 if getattr(args, k) is not None}
     ident = {k: explicit.get(k, default) for k, default in TRAIN_DEFAULTS.items()}
     cfg = RunConfig(**ident, num_envs=args.num_envs,
-                    iterations=args.iterations, nthread=args.threads, tactile=_tactile_dict(args), out=args.out,
+                    iterations=args.iterations, nthread=args.threads, tactile=_tactile_config(args), out=args.out,
                     max_minutes=args.max_minutes, privileged=not args.no_privileged,
                     objects=_train_objects(args), camera=args.camera,
                     image_size=args.image_size, render_workers=args.render_workers,
@@ -154,19 +169,11 @@ def _train_objects(args) -> tuple[str, ...] | None:
 def cmd_eval(args) -> int:
     from .rl.evaluate import evaluate
 
-    overrides = None
-    if any(v is not None for v in (args.tac_threshold, args.tac_noise, args.tac_hysteresis, args.mask)):
-        from .rl.train import run_config_from_dir
+    overrides = None  # None: the run's own tactile options, and the result goes to eval.json
+    if _tactile_given(args):
+        from .rl.run_config import run_config_from_dir
 
-        overrides = dict(run_config_from_dir(args.run_dir).tactile)
-        if args.tac_threshold is not None:
-            overrides["threshold"] = args.tac_threshold
-        if args.tac_noise is not None:
-            overrides["noise_std"] = args.tac_noise
-        if args.tac_hysteresis is not None:
-            overrides["hysteresis"] = tuple(args.tac_hysteresis)
-        if args.mask is not None:
-            overrides["mask"] = args.mask
+        overrides = _tactile_config(args, run_config_from_dir(args.run_dir).tactile)
     if args.num_envs is not None and args.num_envs < 1:
         raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
     result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
@@ -294,10 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, metavar="PATH",
                    help="evaluate this checkpoint (e.g. RUN_DIR/checkpoints/model_<it>.pt) instead of latest.pt")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--tac-threshold", type=float, default=None, help="override the run's pad threshold (N)")
-    p.add_argument("--tac-noise", type=float, default=None, help="Gaussian force noise at evaluation (N)")
-    p.add_argument("--tac-hysteresis", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None)
-    p.add_argument("--mask", choices=["vis", "tac"], default=None, help="zero one modality at deployment")
+    _tactile_args(p, override=True)
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("calibrate", help="calibration card: zero / random / smoothed-random / feasibility success")

@@ -16,7 +16,7 @@ The glove's calibration between voltage U (V) and force F (N) is
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -61,6 +61,22 @@ class TactileConfig:
         if self.mask not in MASK_CHOICES:
             raise ValueError(f"mask must be one of {MASK_CHOICES}, got {self.mask!r}")
         return self
+
+    @classmethod
+    def from_dict(cls, data: "dict | TactileConfig | None") -> "TactileConfig":
+        """From a run's ``config.json`` (a dict; older runs left ``hysteresis`` out, JSON made it a list)."""
+        if isinstance(data, cls):
+            return data
+        data = dict(data or {})
+        unknown = sorted(set(data) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown tactile option(s) {unknown}; known: {[f.name for f in fields(cls)]}")
+        if data.get("hysteresis") is not None:
+            data["hysteresis"] = tuple(float(x) for x in data["hysteresis"])
+        return cls(**data)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
 
 
 class TactileModel:

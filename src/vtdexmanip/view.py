@@ -1,5 +1,6 @@
 """`vtdex view`: a task's scene as a PNG, or a short rollout (random actions or a trained run's policy) as
-a video. App layer: it builds tasks and, for a run, the trainer; the drawing itself is `sim.render`."""
+a video. App layer: it builds tasks and, for a run, its env and policy (`rl.checkpointing.load_policy`); the
+drawing itself is `sim.render`."""
 
 from __future__ import annotations
 
@@ -64,13 +65,14 @@ def render_rollout(task_name: str | None, out: str, steps: int, camera: str = "e
     policy = vec = None
     cfg, task_name, obj = run_view_setup(run_dir, task_name, obj)
     if run_dir is not None:
-        from .rl.train import Trainer, load_checkpoint, load_policy
+        from .rl.checkpointing import load_policy, prepare_torch
+        from .rl.train import build_run_env
 
         cfg.num_envs = 1
         cfg.objects = (obj,) if obj else None
-        trainer = Trainer(cfg, quiet=True)
-        load_policy(trainer.alg, load_checkpoint(run_dir))
-        policy, vec, env = trainer.alg.get_policy(), trainer.vec, trainer.env
+        prepare_torch(cfg)
+        env, vec, _ = build_run_env(cfg, 1, cfg.seed, "seen", objects=cfg.objects)
+        policy = load_policy(run_dir, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)
     else:
         env = VTDexEnv(make_task(task_name), EnvConfig(num_envs=1, objects=(obj,) if obj else None, nthread=1,
                                                         seed=seed))

@@ -48,6 +48,11 @@ class RslRlVecEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         return self._obs
 
+    def sync_observations(self) -> TensorDict:
+        """Re-read the env's current observation (after ``env.set_state``, e.g. on resume) and return it."""
+        self._obs = self._to_td(self.env.observations)
+        return self._obs
+
     def step(self, actions: torch.Tensor):
         obs, reward, terminated, truncated, info = self.env.step(actions.detach().cpu().numpy())
         self._obs = self._to_td(obs)

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 import numpy as np
 import torch
 
 from ..sim.user_objects import check_file_hashes, resolve_object_specs
-from .train import Trainer, atomic_write_json, build_run_env, load_checkpoint, load_policy, run_config_from_dir
+from ..tactile import TactileConfig
+from ..tasks.registry import get_task_class
+from .checkpointing import load_checkpoint, load_policy, prepare_torch
+from .run_config import run_config_from_dir
+from .train import atomic_write_json, build_run_env
 
 TRAIN_OBJECTS = "train_objects"
 """The split label of a run evaluated on the objects it was trained on (`vtdex train --object ...`)."""
@@ -18,13 +21,14 @@ CHOSEN_OBJECTS = "objects"
 
 
 def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_envs: int | None = None,
-             seed: int = 12345, checkpoint: str | None = None, tactile: dict | None = None,
+             seed: int = 12345, checkpoint: str | None = None, tactile: TactileConfig | dict | None = None,
              objects=None) -> dict:
     """Roll out the mean action until `episodes` episodes per object have finished.
 
     Success is the latched success of each finished episode. `checkpoint` (a file, e.g.
-    ``RUN/checkpoints/model_<it>.pt``) replaces the run's ``latest.pt``. `tactile` overrides the run's
-    tactile options at evaluation (noise, hysteresis, threshold, masking a modality). Returns
+    ``RUN/checkpoints/model_<it>.pt``) replaces the run's ``latest.pt``. `tactile` (a `TactileConfig`, or
+    a dict of its fields) replaces the run's tactile options at evaluation (noise, hysteresis, threshold,
+    masking a modality). The policy and the frozen encoders are built once for all splits. Returns
     and writes ``RUN_DIR/eval.json`` (or ``eval_<tag>.json`` when options are overridden):
     success rate per object and per split.
 
@@ -56,21 +60,26 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     else:
         split = split or "both"
         sets = {sp: None for sp in (["seen", "unseen"] if split == "both" else [split])}
-    # builds the same policy architecture (on the first objects evaluated: the training files may be gone)
-    trainer = Trainer(dataclasses.replace(cfg, objects=next(iter(sets.values()))), quiet=True)
-    load_policy(trainer.alg, state)
-    policy = trainer.alg.get_policy()
-    policy.eval()
+    tactile = None if tactile is None else TactileConfig.from_dict(tactile)
+    prepare_torch(cfg)  # the trainer's torch threads and seeds, as when a Trainer was built here
+    task = get_task_class(cfg.task)()
     result = {"run": run_dir, "task": cfg.task, "method": cfg.method, "iteration": int(state["iteration"]),
               "checkpoint": checkpoint or os.path.join(run_dir, "checkpoints", "latest.pt"),
-              "episodes_per_object": episodes, "seed": seed, "tactile": tactile or cfg.tactile, "splits": {}}
+              "episodes_per_object": episodes, "seed": seed, "tactile": (tactile or cfg.tactile).to_dict(),
+              "splits": {}}
     chosen_names: list[str] = []
+    policy = pipeline = None
     for sp, objs in sets.items():
-        count = len(objs) if objs else len(trainer.env.task.object_names(sp))
+        count = len(objs) if objs else len(task.object_names(sp))
         n_env = num_envs or max(count, min(64, count * episodes))
         n_env = int(np.ceil(n_env / count) * count)  # the same number of envs per object
-        env, vec, _ = build_run_env(cfg, n_env, seed, "seen" if objs else sp, tactile=tactile, objects=objs)
-        names = _object_labels(env.objects, objs) if objs else trainer.env.task.object_names(sp)
+        env, vec, _ = build_run_env(cfg, n_env, seed, "seen" if objs else sp, tactile=tactile, objects=objs,
+                                    pipeline=pipeline)
+        pipeline = vec.pipeline  # the frozen encoders are loaded once, for the first split
+        if policy is None:
+            policy = load_policy(run_dir, state, checkpoint=checkpoint, obs=vec.get_observations(),
+                                 num_actions=env.num_actions, config=cfg)
+        names = _object_labels(env.objects, objs) if objs else task.object_names(sp)
         if sp == CHOSEN_OBJECTS:
             chosen_names = names
         obs = vec.get_observations()
@@ -81,7 +90,7 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
             while counts.min() < episodes:
                 actions = policy(obs)
                 obs, _, _, _ = vec.step(actions)
-                ep = env._last_episode
+                ep = env.last_episode
                 if ep is None:
                     continue
                 for obj, ok, pm in zip(ep["object"], ep["success"], ep["progress_max"]):
@@ -95,7 +104,9 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
                                 "objects": per_object}
         if objs:
             result["splits"][sp]["specs"] = list(objs)
-    tags = [f"{k}={v}" for k, v in sorted((tactile or {}).items()) if v is not None]
+        env.close()  # before the next split's env is built: one env alive at a time
+        del env, vec, obs
+    tags = [f"{k}={v}" for k, v in sorted((tactile.to_dict() if tactile else {}).items()) if v is not None]
     if chosen_names:
         tags.append("objects=" + "+".join(chosen_names))
     name = "eval.json" if tactile is None and not chosen_names else \

@@ -31,119 +31,18 @@ import torch
 from ..atomic import atomic_torch_save, atomic_write_bytes
 from ..atomic import atomic_write_json as _atomic_write_json
 from ..models.methods import get_method
-from ..safe_load import from_plain, safe_torch_load, to_plain
+from ..safe_load import to_plain
 from ..sim.user_objects import check_file_hashes, file_hashes, resolve_object_specs
 from ..tactile import TactileConfig
 from ..tasks.base import EnvConfig, VTDexEnv
 from ..tasks.registry import make_task
 from .adapter import RslRlVecEnv
-
-
-@dataclass
-class PPOPreset:
-    num_envs: int
-    num_steps_per_env: int
-    iterations: int
-    hidden_dims: tuple[int, ...]
-    num_learning_epochs: int
-    num_mini_batches: int
-    learning_rate: float = 3e-4
-    desired_kl: float = 0.016
-    clip_param: float = 0.2
-    gamma: float = 0.96
-    lam: float = 0.95
-    init_std: float = 0.8
-    value_loss_coef: float = 2.0
-    entropy_coef: float = 0.0
-    max_grad_norm: float = 1.0
-    save_interval: int = 50
-
-
-PRESETS: dict[str, PPOPreset] = {
-    # the benchmark's settings (facts section 4)
-    "paper": PPOPreset(num_envs=200, num_steps_per_env=32, iterations=2500, hidden_dims=(1024, 1024, 512),
-                       num_learning_epochs=10, num_mini_batches=4, save_interval=200),
-    # a CPU demo that learns visibly within minutes on 2 cores
-    "quick": PPOPreset(num_envs=64, num_steps_per_env=32, iterations=300, hidden_dims=(256, 256, 128),
-                       num_learning_epochs=5, num_mini_batches=4, save_interval=50),
-}
-
-
-# The original's per-task PPO schedule (config/algos/ppo/*.yaml): iterations, epochs, checkpoint cadence.
-PAPER_TASK_OVERRIDES: dict[str, dict] = {
-    "bottle_cap": {"iterations": 2500, "num_learning_epochs": 10, "save_interval": 200},
-    "faucet": {"iterations": 2100, "num_learning_epochs": 10, "save_interval": 200},
-    "lever": {"iterations": 6000, "num_learning_epochs": 10, "save_interval": 100},
-    "table_reorient": {"iterations": 5100, "num_learning_epochs": 5, "save_interval": 500},
-    "inhand_reorient": {"iterations": 5100, "num_learning_epochs": 10, "save_interval": 400},
-    "handover": {"iterations": 2200, "num_learning_epochs": 5, "save_interval": 200},
-}
-PAPER_SIXTEEN_MINIBATCHES = ("v_resnet18", "vt_resnet18")
-"""The two ResNet18 methods use 16 minibatches in the original (4 elsewhere)."""
-
-
-@dataclass
-class RunConfig:
-    task: str = "bottle_cap"
-    method: str = "base"
-    seed: int = 0
-    preset: str = "quick"
-    num_envs: int | None = None
-    iterations: int | None = None
-    nthread: int = 0
-    torch_threads: int = 0
-    tactile: dict = field(default_factory=dict)
-    out: str | None = None
-    max_minutes: float | None = None
-    """Stop (with a checkpoint) once this much wall time has passed; resume continues."""
-    checkpoint_minutes: float | None = 2.0
-    """Rewrite checkpoints/latest.pt at least this often (wall time; None or 0: only every save_interval)."""
-    privileged: bool = True
-    """For tasks whose original actor saw privileged state (hand-over): keep feeding it."""
-    objects: tuple[str, ...] | None = None
-    """Train on these objects (names or user files PATH[@SCALE]) instead of the seen split; `train` stores
-    user paths absolute."""
-    object_files: dict = field(default_factory=dict)
-    """sha256 of every file the user objects are read from ({absolute path: hex}), recorded by `train`
-    at the start of a run and checked on resume, eval and view (`sim.user_objects.check_file_hashes`)."""
-    camera: str = "ego"
-    """Viewpoint of vision methods: ego, arm or third (state-only methods render nothing)."""
-    image_size: int | None = None
-    """Render size; default 224 (paper) or 112 (quick, encoders see their sin-cos grid recomputed)."""
-    render_workers: int = 0
-    weights: dict = field(default_factory=dict)
-    """Encoder weight files by name (vt_mae, v_mae, t_mae, mvp, voltron, r3m, clip, resnet18)."""
-    random_weights: bool = False
-    """Build pretrained encoders with random weights (smoke tests only; results are meaningless)."""
-    bf16: bool = False
-    asymmetric: bool = True
-    """The critic also sees the task's privileged state (the actor keeps the benchmark's inputs)."""
-    action_ema: float = 1.0
-    """Joint-target smoothing factor (1 = off, the benchmark); see EnvConfig.action_ema."""
-
-    def resolved_preset(self) -> PPOPreset:
-        if self.preset not in PRESETS:
-            raise ValueError(f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
-        p = dataclasses.replace(PRESETS[self.preset])
-        if self.preset == "paper":  # the original's per-task schedule (facts section 4)
-            p = dataclasses.replace(p, **PAPER_TASK_OVERRIDES.get(self.task, {}))
-            if self.method in PAPER_SIXTEEN_MINIBATCHES:
-                p.num_mini_batches = 16
-        if self.preset == "quick" and get_method(self.method).needs_images:
-            p.num_envs = 8  # vision on a CPU: a frozen ViT-S sees ~60 images/s at 112x112
-        if self.num_envs is not None:
-            p.num_envs = self.num_envs
-        if self.iterations is not None:
-            p.iterations = self.iterations
-        return p
-
-    def resolved_image_size(self) -> int:
-        if self.image_size is not None:
-            return self.image_size
-        return 224 if self.preset == "paper" else 112
-
-    def run_dir(self) -> str:
-        return self.out or os.path.join("runs", self.task, self.method, f"seed{self.seed}")
+# moved to their own modules; these names stay importable from here
+from .checkpointing import (RunPolicy, load_checkpoint, load_policy, load_policy_into,  # noqa: F401
+                            policy_only_checkpoint, prepare_torch)
+from .run_config import (PAPER_SIXTEEN_MINIBATCHES, PAPER_TASK_OVERRIDES, PRESETS, PPOPreset,  # noqa: F401
+                         RunConfig, run_config_from_dict, run_config_from_dir)
+from .train_log import LOG_EVERY, LOG_SECONDS, PlainLog, describe_row, progress_bar, tb_name  # noqa: F401
 
 
 def atomic_write_json(path: str, obj: Any) -> None:
@@ -161,21 +60,23 @@ def _json_default(o):
 
 
 def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthread: int = 0,
-             tactile: dict | None = None, objects=None, camera: str | None = None, image_size: int = 224,
-             render_workers: int = 0, action_ema: float = 1.0) -> VTDexEnv:
+             tactile: TactileConfig | dict | None = None, objects=None, camera: str | None = None,
+             image_size: int = 224, render_workers: int = 0, action_ema: float = 1.0) -> VTDexEnv:
+    """A task's env; `tactile` is a `TactileConfig` (a dict of its fields is accepted too)."""
     task = make_task(task_name)
-    tac = dict(tactile or {})
-    if "hysteresis" in tac and tac["hysteresis"] is not None:
-        tac["hysteresis"] = tuple(tac["hysteresis"])
-    cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread, tactile=TactileConfig(**tac),
-                    objects=tuple(objects) if objects else None, camera=camera, image_size=image_size,
-                    render_workers=render_workers, action_ema=action_ema)
+    cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread,
+                    tactile=TactileConfig.from_dict(tactile), objects=tuple(objects) if objects else None,
+                    camera=camera, image_size=image_size, render_workers=render_workers, action_ema=action_ema)
     return VTDexEnv(task, cfg)
 
 
-def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "seen", tactile: dict | None = None,
-                  objects=None):
-    """The env, the frozen-feature pipeline and the rsl_rl adapter of a run's method."""
+def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "seen",
+                  tactile: TactileConfig | dict | None = None, objects=None, pipeline=None):
+    """The env, the frozen-feature pipeline and the rsl_rl adapter of a run's method.
+
+    `tactile` replaces the run's tactile options; `pipeline` reuses the frozen encoders (`vec.pipeline`)
+    of an earlier call for the same run instead of building (and loading) them again.
+    """
     from ..models.encoders import FeaturePipeline
 
     method = get_method(config.method)
@@ -184,7 +85,8 @@ def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "s
                    config.tactile if tactile is None else tactile, objects,
                    camera=config.camera if method.needs_images else None, image_size=size,
                    render_workers=config.render_workers, action_ema=config.action_ema)
-    pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
+    if pipeline is None:
+        pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
     groups = policy_groups(config.method, type(env.task), config.privileged)
     critic = critic_groups(groups, config.asymmetric)
     vec_groups = list(dict.fromkeys(groups + critic))
@@ -328,7 +230,7 @@ class Trainer:
         self.iteration = int(state["iteration"])
         torch.set_rng_state(state["torch_rng"])
         self.env.set_state(state["env_state"])
-        self.vec._obs = self.vec._to_td(self.env._obs)
+        self.vec.sync_observations()
         for key, values in state["finished"].items():
             self.vec.finished[key].clear()
             self.vec.finished[key].extend(values)
@@ -371,10 +273,10 @@ class Trainer:
         writer = SummaryWriter(self.run_dir)
         rows = []
         plain = not self.quiet and not sys.stdout.isatty()
-        progress = None if plain else _progress(self.quiet)
+        progress = None if plain else progress_bar(self.quiet)
         task_id = progress.add_task(f"{self.config.task}/{self.config.method}", total=total,
                                     completed=self.iteration) if progress else None
-        log = _PlainLog(self, total) if plain else None
+        log = PlainLog(self, total) if plain else None
         obs = self.vec.get_observations()
         self.alg.train_mode()
         steps_per_it = self.preset.num_steps_per_env * self.env.num_envs
@@ -435,7 +337,7 @@ class Trainer:
                 rows.append(row)
                 for key, value in row.items():
                     if key != "iteration" and isinstance(value, (int, float)):
-                        writer.add_scalar(_tb_name(key), value, self.iteration)
+                        writer.add_scalar(tb_name(key), value, self.iteration)
                 with open(self.history_path, "a") as fh:
                     fh.write(json.dumps(row) + "\n")
                 now = time.time()
@@ -449,7 +351,7 @@ class Trainer:
                     self.save(keep=False)
                 if progress:
                     progress.update(task_id, completed=self.iteration,
-                                    description=_describe(self.config, row))
+                                    description=describe_row(self.config, row))
                 if log:
                     log.row(row, last=self.iteration == total or out_of_time or self._stop is not None)
                 if out_of_time:
@@ -493,131 +395,7 @@ class Trainer:
             raise KeyboardInterrupt
 
     def env_last_episode(self):
-        return self.env._last_episode
-
-
-def _tb_name(key: str) -> str:
-    mapping = {"success_rate": "Train/success_rate", "mean_return": "Train/mean_return",
-               "mean_progress_max": "Train/mean_max_progress", "mean_reward": "Train/mean_reward"}
-    if key in mapping:
-        return mapping[key]
-    if key.startswith("reward_terms/"):
-        return "Reward/" + key.split("/", 1)[1]
-    if key.startswith("loss/"):
-        return "Loss/" + key.split("/", 1)[1]
-    return "Perf/" + key
-
-
-def _describe(cfg: RunConfig, row: dict) -> str:
-    sr = row["success_rate"]
-    pm = row["mean_progress_max"]
-    ret = row["mean_return"]
-    return (f"{cfg.task}/{cfg.method} ret {ret if ret is None else f'{ret:7.1f}'} "
-            f"succ {sr if sr is None else f'{sr:.2f}'} max {pm if pm is None else f'{pm:.2f}'}")
-
-
-def _progress(quiet: bool):
-    if quiet:
-        return None
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn())
-
-
-LOG_EVERY = 10
-"""Without a terminal, print a summary line at least every this many iterations ..."""
-LOG_SECONDS = 30.0
-"""... or this many seconds, whichever comes first."""
-
-
-class _PlainLog:
-    """One flushed plain line per ``LOG_EVERY`` iterations or ``LOG_SECONDS`` (for log files and pipes)."""
-
-    def __init__(self, trainer: "Trainer", total: int):
-        self.trainer, self.total = trainer, total
-        self.t = time.time()
-        self.it = trainer.iteration
-        self.first = True
-
-    def row(self, row: dict, last: bool = False) -> None:
-        now = time.time()
-        it = row["iteration"]
-        if not (self.first or last or it - self.it >= LOG_EVERY or now - self.t >= LOG_SECONDS):
-            return
-        steps = (it - self.it) * self.trainer.preset.num_steps_per_env * self.trainer.env.num_envs
-        rate = steps / max(now - self.t, 1e-9)
-        fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
-        cfg = self.trainer.config
-        print(f"{cfg.task}/{cfg.method} iteration {it}/{self.total} | env steps {row['env_steps']} | "
-              f"mean reward {row['mean_reward']:.4f} | success {fmt(row['success_rate'])} | "
-              f"max progress {fmt(row['mean_progress_max'])} | {rate:.0f} steps/s", flush=True)
-        self.t, self.it, self.first = now, it, False
-
-
-def _checkpoint_hint(path: str) -> str:
-    """How to fall back to an earlier checkpoint of the run that ``path`` belongs to."""
-    folder = os.path.dirname(os.path.abspath(path))
-    if os.path.basename(folder) != "checkpoints":
-        return "; it may be truncated — evaluate an earlier one with `vtdex eval RUN --checkpoint " \
-               "RUN/checkpoints/model_<it>.pt`"
-    run = os.path.dirname(os.path.dirname(path)) or "."
-    kept = sorted((f for f in os.listdir(folder) if f.startswith("model_") and f.endswith(".pt")),
-                  key=lambda f: int(f[6:-3]) if f[6:-3].isdigit() else -1)
-    there = f" (there: {', '.join(kept[-3:])})" if kept else ""
-    return (f"; it may be truncated — evaluate an earlier one with `vtdex eval {run} --checkpoint "
-            f"{os.path.join(run, 'checkpoints', 'model_<it>.pt')}`{there}")
-
-
-def load_checkpoint(path: str) -> dict:
-    """Read a PPO checkpoint (a file, or a run folder: its ``checkpoints/latest.pt``) without running code.
-
-    Raises ``FileNotFoundError`` when there is none, ``ValueError`` when it is unreadable (truncated),
-    holds pickled code or objects (refused as unsafe, nothing of it runs) or is no PPO checkpoint.
-    """
-    if os.path.isdir(path):
-        path = os.path.join(path, "checkpoints", "latest.pt") if os.path.isdir(os.path.join(path, "checkpoints")) \
-            else os.path.join(path, "latest.pt")
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no checkpoint at {path}; train first with `vtdex train ... --out DIR`")
-    state = safe_torch_load(path, "cpu", what="checkpoint", hint=_checkpoint_hint(path))
-    if not isinstance(state, dict) or state.get("format") != "vtdexmanip-ppo-1":
-        raise ValueError(f"{path} is not a vtdexmanip PPO checkpoint (missing format tag 'vtdexmanip-ppo-1')")
-    state["env_state"] = from_plain(state.get("env_state"))  # numpy arrays were stored as tensors
-    return state
-
-
-def policy_only_checkpoint(src: str, dst: str) -> str:
-    """Write the actor of checkpoint `src` alone to `dst` (what `vtdex eval` needs; no optimizer or sim state).
-
-    A policy-only checkpoint evaluates and renders like the full one but cannot be resumed.
-    """
-    state = load_checkpoint(src)
-    slim = {k: state[k] for k in ("format", "task", "method", "iteration", "hidden_dims") if k in state}
-    slim["alg"] = {"actor_state_dict": state["alg"]["actor_state_dict"]}
-    slim["policy_only"] = True
-    os.makedirs(os.path.dirname(os.path.abspath(dst)), exist_ok=True)
-    atomic_torch_save(slim, dst)
-    return dst
-
-
-def load_policy(alg, state: dict) -> None:
-    """Load the actor (and, when present, the critic and optimizer) of a checkpoint into `alg`."""
-    if state.get("policy_only"):
-        alg.load(state["alg"], {"actor": True}, strict=True)
-    else:
-        alg.load(state["alg"], None, strict=True)
-
-
-def run_config_from_dir(run_dir: str) -> RunConfig:
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{path} not found: {run_dir} is not a vtdexmanip run folder")
-    with open(path) as fh:
-        data = json.load(fh)
-    cfg = RunConfig(**data["run"])
-    cfg.out = run_dir
-    return cfg
+        return self.env.last_episode
 
 
 def _run_contents(run_dir: str) -> list[str]:

@@ -197,7 +197,7 @@ class VTDexEnv(VectorEnv):
         if cfg.substeps < 1 or not (0 < cfg.timestep <= 0.02):
             raise ValueError(f"need substeps >= 1 and 0 < timestep <= 0.02 s, got {cfg.substeps}, {cfg.timestep}")
         self.num_envs = cfg.num_envs
-        self.episode_length = int(task.config.episode_length)
+        self.episode_length = int(task.episode_length)  # the task config's (Task.episode_length)
         self.policy_dt = cfg.timestep * cfg.substeps
 
         objects = list(task.objects(cfg.split))

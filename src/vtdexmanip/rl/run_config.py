@@ -1,0 +1,155 @@
+"""A run's configuration: PPO presets, `RunConfig` (what `config.json` stores under "run") and reading it back.
+
+`run_config_from_dir` reads the ``config.json`` of any earlier run: options that a run folder lacks
+take their defaults (older runs have no ``checkpoint_minutes`` or ``object_files``), the tactile
+options become a `TactileConfig`, and keys this version does not know are dropped with a warning.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import warnings
+from dataclasses import dataclass, field
+
+from ..models.methods import get_method
+from ..tactile import TactileConfig
+
+
+@dataclass
+class PPOPreset:
+    num_envs: int
+    num_steps_per_env: int
+    iterations: int
+    hidden_dims: tuple[int, ...]
+    num_learning_epochs: int
+    num_mini_batches: int
+    learning_rate: float = 3e-4
+    desired_kl: float = 0.016
+    clip_param: float = 0.2
+    gamma: float = 0.96
+    lam: float = 0.95
+    init_std: float = 0.8
+    value_loss_coef: float = 2.0
+    entropy_coef: float = 0.0
+    max_grad_norm: float = 1.0
+    save_interval: int = 50
+
+
+PRESETS: dict[str, PPOPreset] = {
+    # the benchmark's settings (facts section 4)
+    "paper": PPOPreset(num_envs=200, num_steps_per_env=32, iterations=2500, hidden_dims=(1024, 1024, 512),
+                       num_learning_epochs=10, num_mini_batches=4, save_interval=200),
+    # a CPU demo that learns visibly within minutes on 2 cores
+    "quick": PPOPreset(num_envs=64, num_steps_per_env=32, iterations=300, hidden_dims=(256, 256, 128),
+                       num_learning_epochs=5, num_mini_batches=4, save_interval=50),
+}
+
+
+# The original's per-task PPO schedule (config/algos/ppo/*.yaml): iterations, epochs, checkpoint cadence.
+PAPER_TASK_OVERRIDES: dict[str, dict] = {
+    "bottle_cap": {"iterations": 2500, "num_learning_epochs": 10, "save_interval": 200},
+    "faucet": {"iterations": 2100, "num_learning_epochs": 10, "save_interval": 200},
+    "lever": {"iterations": 6000, "num_learning_epochs": 10, "save_interval": 100},
+    "table_reorient": {"iterations": 5100, "num_learning_epochs": 5, "save_interval": 500},
+    "inhand_reorient": {"iterations": 5100, "num_learning_epochs": 10, "save_interval": 400},
+    "handover": {"iterations": 2200, "num_learning_epochs": 5, "save_interval": 200},
+}
+PAPER_SIXTEEN_MINIBATCHES = ("v_resnet18", "vt_resnet18")
+"""The two ResNet18 methods use 16 minibatches in the original (4 elsewhere)."""
+
+
+@dataclass
+class RunConfig:
+    task: str = "bottle_cap"
+    method: str = "base"
+    seed: int = 0
+    preset: str = "quick"
+    num_envs: int | None = None
+    iterations: int | None = None
+    nthread: int = 0
+    torch_threads: int = 0
+    tactile: TactileConfig = field(default_factory=TactileConfig)
+    """The tactile signal model of the run's env (a dict from config.json is read into a TactileConfig)."""
+    out: str | None = None
+    max_minutes: float | None = None
+    """Stop (with a checkpoint) once this much wall time has passed; resume continues."""
+    checkpoint_minutes: float | None = 2.0
+    """Rewrite checkpoints/latest.pt at least this often (wall time; None or 0: only every save_interval)."""
+    privileged: bool = True
+    """For tasks whose original actor saw privileged state (hand-over): keep feeding it."""
+    objects: tuple[str, ...] | None = None
+    """Train on these objects (names or user files PATH[@SCALE]) instead of the seen split; `train` stores
+    user paths absolute."""
+    object_files: dict = field(default_factory=dict)
+    """sha256 of every file the user objects are read from ({absolute path: hex}), recorded by `train`
+    at the start of a run and checked on resume, eval and view (`sim.user_objects.check_file_hashes`)."""
+    camera: str = "ego"
+    """Viewpoint of vision methods: ego, arm or third (state-only methods render nothing)."""
+    image_size: int | None = None
+    """Render size; default 224 (paper) or 112 (quick, encoders see their sin-cos grid recomputed)."""
+    render_workers: int = 0
+    weights: dict = field(default_factory=dict)
+    """Encoder weight files by name (vt_mae, v_mae, t_mae, mvp, voltron, r3m, clip, resnet18)."""
+    random_weights: bool = False
+    """Build pretrained encoders with random weights (smoke tests only; results are meaningless)."""
+    bf16: bool = False
+    asymmetric: bool = True
+    """The critic also sees the task's privileged state (the actor keeps the benchmark's inputs)."""
+    action_ema: float = 1.0
+    """Joint-target smoothing factor (1 = off, the benchmark); see EnvConfig.action_ema."""
+
+    def __post_init__(self):
+        self.tactile = TactileConfig.from_dict(self.tactile)
+
+    def resolved_preset(self) -> PPOPreset:
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
+        p = dataclasses.replace(PRESETS[self.preset])
+        if self.preset == "paper":  # the original's per-task schedule (facts section 4)
+            p = dataclasses.replace(p, **PAPER_TASK_OVERRIDES.get(self.task, {}))
+            if self.method in PAPER_SIXTEEN_MINIBATCHES:
+                p.num_mini_batches = 16
+        if self.preset == "quick" and get_method(self.method).needs_images:
+            p.num_envs = 8  # vision on a CPU: a frozen ViT-S sees ~60 images/s at 112x112
+        if self.num_envs is not None:
+            p.num_envs = self.num_envs
+        if self.iterations is not None:
+            p.iterations = self.iterations
+        return p
+
+    def resolved_image_size(self) -> int:
+        if self.image_size is not None:
+            return self.image_size
+        return 224 if self.preset == "paper" else 112
+
+    def run_dir(self) -> str:
+        return self.out or os.path.join("runs", self.task, self.method, f"seed{self.seed}")
+
+
+LEGACY_RUN_KEYS: dict[str, str] = {}
+"""Old name -> current name of RunConfig options renamed since runs were first written (none yet)."""
+
+
+def run_config_from_dict(data: dict) -> RunConfig:
+    """A `RunConfig` from the "run" part of a ``config.json`` (old and new runs alike)."""
+    data = {LEGACY_RUN_KEYS.get(k, k): v for k, v in data.items()}
+    known = {f.name for f in dataclasses.fields(RunConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        warnings.warn(f"config.json: ignoring run option(s) {unknown} that this version does not know",
+                      RuntimeWarning, stacklevel=2)
+    return RunConfig(**{k: v for k, v in data.items() if k in known})
+
+
+def run_config_from_dir(run_dir: str) -> RunConfig:
+    """The `RunConfig` of the run in ``run_dir`` (its ``config.json``), with ``out`` set to ``run_dir``."""
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path} not found: {run_dir} is not a vtdexmanip run folder")
+    with open(path) as fh:
+        data = json.load(fh)
+    cfg = run_config_from_dict(data["run"])
+    cfg.out = run_dir
+    return cfg

@@ -134,3 +134,12 @@ def test_reference_run_evaluates_without_a_trainer(tmp_path, monkeypatch):
                         classmethod(lambda cls: bottle_cap.BottleCapConfig(episode_length=5)))
     result = evaluate(str(run), split="unseen", episodes=1, num_envs=5)
     assert result["iteration"] == 300 and result["splits"]["unseen"]["episodes"] == 5
+
+
+def test_view_rolls_out_a_run_without_a_trainer(tmp_path, monkeypatch):
+    import imageio.v2 as imageio
+
+    monkeypatch.setattr(Trainer, "__init__", lambda *a, **k: (_ for _ in ()).throw(AssertionError("no trainer")))
+    assert main(["view", "--run", str(REFERENCE), "--steps", "4", "--size", "48", "--out",
+                 str(tmp_path / "r.gif")]) == 0
+    assert len(imageio.mimread(tmp_path / "r.gif")) == 2

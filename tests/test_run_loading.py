@@ -143,3 +143,24 @@ def test_view_rolls_out_a_run_without_a_trainer(tmp_path, monkeypatch):
     assert main(["view", "--run", str(REFERENCE), "--steps", "4", "--size", "48", "--out",
                  str(tmp_path / "r.gif")]) == 0
     assert len(imageio.mimread(tmp_path / "r.gif")) == 2
+
+
+def test_bench_evaluation_conditions_override_the_runs_tactile_config(tmp_path, monkeypatch):
+    from vtdexmanip.bench.grid import EvalCondition, RunSpec
+    from vtdexmanip.bench.job import check_resumable, evaluate_run
+    from vtdexmanip.tasks import bottle_cap
+
+    run = tmp_path / "ref"
+    shutil.copytree(REFERENCE, run)
+    monkeypatch.setattr(bottle_cap.BottleCapTask, "default_config",
+                        classmethod(lambda cls: bottle_cap.BottleCapConfig(episode_length=5)))
+    spec = RunSpec(grid="g", task="bottle_cap", method="t", seed=0, variant="default", run_dir=str(run),
+                   train={}, evals=[EvalCondition(), EvalCondition("noisy", tac_noise=0.1, tac_hysteresis=(0.1, 0.2))],
+                   episodes=5, splits=["unseen"], eval_num_envs=5, eval_seed=1, cpus=1, gpus=0, custom={},
+                   max_retries=0, est_steps_per_s=1.0, est_eval_steps_per_s=1.0, startup_s=0.0)
+    out = evaluate_run(spec)
+    assert out["conditions"]["default"]["tactile"] is None
+    assert out["conditions"]["noisy"]["tactile"] == {"threshold": 0.01, "noise_std": 0.1, "hysteresis": (0.1, 0.2),
+                                                     "mask": None}
+    assert (run / "eval_hysteresis=(0.1,0.2)_noise_std=0.1_threshold=0.01.json").exists()
+    check_resumable(spec)  # the run's TactileConfig is compared field by field: no complaint

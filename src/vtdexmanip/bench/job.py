@@ -36,7 +36,7 @@ def evaluate_run(spec: RunSpec) -> dict:
     for cond in spec.evals:
         overrides = None
         if cond.overrides():
-            overrides = dict(cfg.tactile)
+            overrides = cfg.tactile.to_dict()  # RunConfig.tactile is a TactileConfig
             for key, value in cond.overrides().items():
                 overrides[OVERRIDE_KEYS[key]] = tuple(value) if key == "tac_hysteresis" else value
         res = {}
@@ -68,7 +68,8 @@ def check_resumable(spec: RunSpec) -> None:
             "bf16": t.get("bf16", False), "random_weights": t.get("random_weights", False)}
     if "image_size" in t:
         want["image_size"] = t["image_size"]
-    have = {k: (cfg.tactile.get(k.split(".", 1)[1]) if k.startswith("tactile.") else getattr(cfg, k)) for k in want}
+    have = {k: (getattr(cfg.tactile, k.split(".", 1)[1]) if k.startswith("tactile.") else getattr(cfg, k))
+            for k in want}
     bad = []
     for key, w in want.items():
         h = have[key]

@@ -99,6 +99,10 @@ class RunConfig:
     """The critic also sees the task's privileged state (the actor keeps the benchmark's inputs)."""
     action_ema: float = 1.0
     """Joint-target smoothing factor (1 = off, the benchmark); see EnvConfig.action_ema."""
+    backend: str = "cpu"
+    """Physics back end: cpu (C MuJoCo) or warp (MuJoCo Warp); see EnvConfig.backend."""
+    device: str | None = None
+    """Warp device of the warp back end (cpu, cuda:0; None: Warp's default)."""
 
     def __post_init__(self):
         self.tactile = TactileConfig.from_dict(self.tactile)

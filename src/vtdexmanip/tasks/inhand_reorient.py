@@ -129,6 +129,9 @@ class InHandReorientConfig:
     reward_scales: dict[str, float] = field(default_factory=lambda: {
         "distance": 10.0, "yaw": 1.0, "action": 0.0002, "tip_height": 0.25, "spin": 1.0, "success": 250.0})
     """Scale of each reward term (the env multiplies and sums them in this order)."""
+    solver_iterations: int = scene.FREE_OBJECT_ITERATIONS
+    """Newton iterations (line search: `solver_ls_iterations`); fewer leave spurious spins (sim/scene.py)."""
+    solver_ls_iterations: int = scene.FREE_OBJECT_LS_ITERATIONS
     yaw_reward: str = "signed"
     spin_clip: float = 10.0
     success_yaw: float = 3.0
@@ -189,7 +192,8 @@ class InHandReorientTask(FreeObjectState, Task):
 
     def build_spec(self, obj, env_config: EnvConfig) -> mujoco.MjSpec:
         cfg = self.config
-        spec = scene.new_scene(env_config.timestep)
+        spec = scene.new_scene(env_config.timestep, iterations=cfg.solver_iterations,
+                               ls_iterations=cfg.solver_ls_iterations)
         spec.stat.center = list(self.palm_point())
         start = self.object_start(obj)
         add_object_body(spec, obj, start, cfg.friction)

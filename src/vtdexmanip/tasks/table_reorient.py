@@ -53,6 +53,9 @@ class TableReorientConfig:
     reward_scales: dict[str, float] = field(default_factory=lambda: {
         "distance": 10.0, "rotation": 1.0, "action": 0.0002, "spin": 1.0, "tip_height": 0.25, "success": 250.0})
     """Scale of each reward term (the env multiplies and sums them in this order)."""
+    solver_iterations: int = scene.FREE_OBJECT_ITERATIONS
+    """Newton iterations (line search: `solver_ls_iterations`); fewer leave spurious spins (sim/scene.py)."""
+    solver_ls_iterations: int = scene.FREE_OBJECT_LS_ITERATIONS
     rotation_eps: float = 0.1
     spin_clip: float = 10.0
     success_tolerance: float = 0.1
@@ -116,7 +119,8 @@ class TableReorientTask(FreeObjectState, Task):
 
     def build_spec(self, obj, env_config: EnvConfig) -> mujoco.MjSpec:
         cfg = self.config
-        spec = scene.new_scene(env_config.timestep)
+        spec = scene.new_scene(env_config.timestep, iterations=cfg.solver_iterations,
+                               ls_iterations=cfg.solver_ls_iterations)
         scene.add_table(spec, friction=cfg.friction)
         add_object_body(spec, obj, self.object_start(obj), cfg.friction)
         # the goal pose lives in a geom-less mocap body: part of the simulation state (saved, restored)

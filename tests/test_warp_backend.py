@@ -1,0 +1,95 @@
+"""The physics back-end interface and the warp back end's per-world object mapping (no kernels run)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vtdexmanip.sim.backend import BACKENDS, make_sim
+from vtdexmanip.tasks.base import EnvConfig
+from vtdexmanip.tasks.registry import make_task
+
+
+def _models(task_name: str, names=None):
+    task = make_task(task_name)
+    objs = [o for o in task.objects("seen") if names is None or o.name in names]
+    return [task.build_spec(o, EnvConfig()).compile() for o in objs]
+
+
+def test_backend_names_and_errors():
+    assert BACKENDS == ("cpu", "warp")
+    models = _models("bottle_cap")[:2]
+    with pytest.raises(ValueError, match="unknown physics back end 'gpu'"):
+        make_sim("gpu", models)
+    with pytest.raises(ValueError, match="runs on the CPU only"):
+        make_sim("cpu", models, device="cuda:0")
+    sim = make_sim("cpu", models, nthread=1)
+    assert sim.qpos.shape == (2, models[0].nq)
+
+
+def test_structure_groups_per_task():
+    pytest.importorskip("mujoco_warp")
+    import mujoco_warp
+
+    from vtdexmanip.sim.warp_sim import _batchable_fields, structure_groups
+
+    batchable = _batchable_fields(mujoco_warp)
+    assert {"geom_size", "geom_pos", "body_mass", "qpos0"} <= batchable and "geom_type" not in batchable
+    # bottles differ only in sizes, positions, masses, colours: one group, per-world fields
+    models = _models("bottle_cap")
+    groups, per_world, structural = structure_groups(models, batchable)
+    assert len(groups) == 1 and structural == []
+    assert {"geom_size", "geom_pos", "body_mass", "geom_rbound"} <= set(per_world)
+    # free objects of different primitives: one group per geom-type signature, each world exactly once
+    models = _models("table_reorient")
+    groups, per_world, structural = structure_groups(models, batchable)
+    assert "geom_type" in structural and 1 < len(groups) <= len(models)
+    assert sorted(np.concatenate(groups).tolist()) == list(range(len(models)))
+    for ids in groups:
+        types = {models[i].geom_type.tobytes() for i in ids}
+        assert len(types) == 1
+
+
+def test_cli_backend_options():
+    from vtdexmanip.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--backend", "warp", "--device", "cpu"])
+    assert (args.backend, args.device) == ("warp", "cpu")
+    assert build_parser().parse_args(["train"]).backend == "cpu"
+    assert build_parser().parse_args(["eval", "runs/x"]).backend is None  # eval: the run's own back end
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--backend", "gpu"])
+
+
+@pytest.mark.warp
+def test_warp_sim_interface():
+    """WarpSim's state, reset, snapshot and device views (Warp CPU device; kernels as the parity test's)."""
+    pytest.importorskip("mujoco_warp")
+    import mujoco
+
+    from vtdexmanip.sim.warp_sim import WarpSim
+
+    models = _models("bottle_cap")[:2]
+    with pytest.raises(NotImplementedError, match="no mujoco_warp Data counterpart"):
+        WarpSim(models, outputs=("not_a_field",), device="cpu")
+    sim = WarpSim(models, outputs=("site_xpos",), device="cpu")
+    assert sim.qpos.shape == (2, models[0].nq) and sim["site_xpos"].shape == (2, models[0].nsite, 3)
+    np.testing.assert_allclose(sim.qpos, np.stack([m.qpos0 for m in models]))
+    sim.qpos[1, 0] = 0.1
+    sim.forward()
+    state = sim.get_state()
+    sim.step(2)
+    assert not np.allclose(sim.get_state()["qpos"], state["qpos"])
+    sim.set_state(state)  # back to the saved state, derived fields recomputed
+    np.testing.assert_allclose(sim.qpos, state["qpos"])
+    data = sim.get_data(1)  # a C MuJoCo snapshot of world 1 at that state
+    assert data.qpos[0] == pytest.approx(0.1)
+    ref = mujoco.MjData(models[1])
+    ref.qpos[:] = state["qpos"][1]
+    mujoco.mj_kinematics(models[1], ref)
+    np.testing.assert_allclose(sim["site_xpos"][1], ref.site_xpos, atol=1e-5)
+    views = sim.torch_views("qpos")  # zero-copy: the device array's memory
+    assert len(views) == 1 and tuple(views[0].shape) == sim.qpos.shape
+    np.testing.assert_allclose(views[0].numpy(), sim.qpos, atol=1e-6)
+    sim.reset([1])
+    np.testing.assert_allclose(sim.qpos[1], models[1].qpos0)

@@ -100,6 +100,10 @@ def test_reference_run_config_loads(tmp_path):
     assert RunConfig(tactile={"mask": "tac"}).tactile == TactileConfig(mask="tac")  # dicts are still accepted
     with pytest.raises(ValueError, match="unknown tactile option"):
         TactileConfig.from_dict({"thresold": 0.1})
+    tc = TactileConfig(noise_std=0.1)  # still readable like the dict it used to be
+    assert dict(tc) == tc.to_dict() and tc["noise_std"] == 0.1 and tc.get("mask") is None and tc.get("x", 1) == 1
+    with pytest.raises(KeyError):
+        tc["x"]
 
 
 def test_tactile_options_from_the_command_line(tmp_path, tiny, capsys):

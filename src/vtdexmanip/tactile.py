@@ -78,6 +78,19 @@ class TactileConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    # read-only mapping access (``dict(cfg)``, ``cfg["mask"]``, ``cfg.get("hysteresis")``) for code written
+    # when a run's tactile options were a plain dict
+    def keys(self) -> list[str]:
+        return [f.name for f in fields(self)]
+
+    def __getitem__(self, key: str):
+        if key not in self.keys():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def get(self, key: str, default=None):
+        return getattr(self, key) if key in self.keys() else default
+
 
 class TactileModel:
     """Stateful force-to-bits converter for a batch of envs."""

@@ -34,8 +34,8 @@ import torch
 from ..models.encoders import FeaturePipeline
 from ..models.methods import get_method
 from ..rl.adapter import RslRlVecEnv
-from ..rl.train import (RunConfig, _claim_run_dir, _tb_name, atomic_write_json, load_checkpoint, make_env,
-                        policy_groups, rsl_train_cfg, run_config_from_dir, torch_threads_for)
+from ..rl.train import (RunConfig, _claim_run_dir, atomic_write_json, load_checkpoint, make_env,
+                        policy_groups, rsl_train_cfg, run_config_from_dir, tb_name, torch_threads_for)
 from ..atomic import atomic_torch_save, atomic_write_bytes
 from ..safe_load import from_plain, to_plain
 from .augment import AugmentConfig, AugmentedPipeline, ImageAugment
@@ -272,7 +272,7 @@ class Distiller:
                 rows.append(row)
                 for key, value in row.items():
                     if key != "iteration" and isinstance(value, (int, float)):
-                        writer.add_scalar(_tb_name(key), value, self.iteration)
+                        writer.add_scalar(tb_name(key), value, self.iteration)
                 with open(self.history_path, "a") as fh:
                     fh.write(json.dumps(row) + "\n")
                 out_of_time = self.dcfg.max_minutes is not None and time.time() - started > 60 * self.dcfg.max_minutes

@@ -160,6 +160,19 @@ def torch_threads_for(config: "RunConfig") -> int:
     return (os.cpu_count() or 1) if get_method(config.method).needs_images else 1
 
 
+def start_run(config: RunConfig) -> tuple[str, str]:
+    """Set a run's torch threads and seeds and create its checkpoint folder: (run_dir, checkpoint_dir)."""
+    threads = torch_threads_for(config)
+    if threads:
+        torch.set_num_threads(threads)
+    run_dir = config.run_dir()
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    os.makedirs(ckpt_dir, exist_ok=True)
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed)
+    return run_dir, ckpt_dir
+
+
 class Trainer:
     """One PPO run: environment, rsl_rl algorithm, logging and checkpoints."""
 
@@ -167,14 +180,7 @@ class Trainer:
         self.config = config
         self.preset = config.resolved_preset()
         get_method(config.method)  # fail early on an unknown method
-        threads = torch_threads_for(config)
-        if threads:
-            torch.set_num_threads(threads)
-        self.run_dir = config.run_dir()
-        self.ckpt_dir = os.path.join(self.run_dir, "checkpoints")
-        os.makedirs(self.ckpt_dir, exist_ok=True)
-        torch.manual_seed(config.seed)
-        np.random.seed(config.seed)
+        self.run_dir, self.ckpt_dir = start_run(config)
         self.env, self.vec, (self.groups, self.critic_groups) = build_run_env(
             config, self.preset.num_envs, config.seed, "seen", objects=config.objects)
         from rsl_rl.algorithms import PPO

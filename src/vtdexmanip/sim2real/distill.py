@@ -35,7 +35,7 @@ from ..models.encoders import FeaturePipeline
 from ..models.methods import get_method
 from ..rl.adapter import RslRlVecEnv
 from ..rl.train import (RunConfig, _claim_run_dir, atomic_write_json, load_checkpoint, make_env,
-                        policy_groups, rsl_train_cfg, run_config_from_dir, tb_name, torch_threads_for)
+                        policy_groups, rsl_train_cfg, run_config_from_dir, start_run, tb_name)
 from ..atomic import atomic_torch_save, atomic_write_bytes
 from ..safe_load import from_plain, to_plain
 from .augment import AugmentConfig, AugmentedPipeline, ImageAugment
@@ -124,14 +124,7 @@ class Distiller:
         from rsl_rl.algorithms import Distillation
 
         self.run, self.dcfg, self.teacher_cfg, self.quiet = run, dcfg, teacher_cfg, quiet
-        threads = torch_threads_for(run)
-        if threads:
-            torch.set_num_threads(threads)
-        self.run_dir = run.run_dir()
-        self.ckpt_dir = os.path.join(self.run_dir, "checkpoints")
-        os.makedirs(self.ckpt_dir, exist_ok=True)
-        torch.manual_seed(run.seed)
-        np.random.seed(run.seed)
+        self.run_dir, self.ckpt_dir = start_run(run)
         preset = run.resolved_preset()
         self.preset = preset
         self.env = make_env(run.task, preset.num_envs, run.seed, "seen", run.nthread, run.tactile, run.objects,

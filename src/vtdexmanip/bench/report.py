@@ -480,7 +480,8 @@ def figure3(records: list[RunRecord], path: str) -> str | None:
             ax.legend(fontsize=7, loc="upper left")
     for ax in list(axes.flat)[len(tasks):]:
         ax.axis("off")
-    fig.suptitle("Training success vs env steps (mean ± std over seeds; * = a study setting)", fontsize=10)
+    title = "Training success vs env steps (mean ± std over seeds; * = a study setting)"
+    fig.suptitle(title if ncol > 1 else title.replace(" (", "\n("), fontsize=10)  # one panel: two lines fit
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

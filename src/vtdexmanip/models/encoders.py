@@ -102,6 +102,21 @@ def load_mae_encoder(name: str, image_size: int, weights: dict[str, str] | None,
     return model
 
 
+def frozen_features(enc, image, tactile) -> dict:
+    """The frozen encoders' features of one batch: `enc` has `vt`, `v`, `backbone`, `t` (each None or a
+    module) and `image_size`; uint8 images, tactile bits. Used by FeaturePipeline and the exported policy."""
+    out = {}
+    if enc.vt is not None:
+        out["vt_feat"] = enc.vt.representation(uint8_to_normalized(image, enc.image_size), tactile, mode="cls").float()
+    if enc.v is not None:
+        out["vis_feat"] = enc.v.representation(uint8_to_normalized(image, enc.image_size), mode="cls").float()
+    if enc.backbone is not None:
+        out["vis_feat"] = enc.backbone(image).float()
+    if enc.t is not None:
+        out["tac_feat"] = enc.t.representation(tactile=tactile, mode="cls").float()
+    return out
+
+
 class FeaturePipeline(nn.Module):
     """Maps the env's TensorDict (proprio, tactile, image, ...) to the policy's groups."""
 
@@ -144,14 +159,6 @@ class FeaturePipeline(nn.Module):
         # masking happens in the env (zero pixels / zero bits, as the benchmark does), not here
         out = {k: v for k, v in td.items() if k != "image" or self.method.vision == "resnet18_scratch"}
         with self._autocast():
-            if self.vt is not None:
-                img = uint8_to_normalized(td["image"], self.image_size)
-                out["vt_feat"] = self.vt.representation(img, td["tactile"], mode="cls").float()
-            if self.v is not None:
-                img = uint8_to_normalized(td["image"], self.image_size)
-                out["vis_feat"] = self.v.representation(img, mode="cls").float()
-            if self.backbone is not None:
-                out["vis_feat"] = self.backbone(td["image"]).float()
-            if self.t is not None:
-                out["tac_feat"] = self.t.representation(tactile=td["tactile"], mode="cls").float()
+            out.update(frozen_features(self, td["image"] if "image" in td.keys() else None,
+                                       td["tactile"] if "tactile" in td.keys() else None))
         return TensorDict(out, batch_size=td.batch_size, device=td.device)

@@ -41,7 +41,8 @@ from .checkpointing import (RunPolicy, load_checkpoint, load_policy, load_policy
                             policy_only_checkpoint, prepare_torch)
 from .run_config import (PAPER_SIXTEEN_MINIBATCHES, PAPER_TASK_OVERRIDES, PRESETS, PPOPreset,  # noqa: F401
                          RunConfig, run_config_from_dict, run_config_from_dir)
-from .train_log import LOG_EVERY, LOG_SECONDS, PlainLog, describe_row, progress_bar, tb_name  # noqa: F401
+from .train_log import (LOG_EVERY, LOG_SECONDS, PlainLog, describe_row, progress_bar, tb_name,  # noqa: F401
+                        write_history_row)
 
 
 def atomic_write_json(path: str, obj: Any) -> None:
@@ -353,11 +354,7 @@ class Trainer:
                     **(self.env.dr_log() if hasattr(self.env, "dr_log") else {}),
                 }
                 rows.append(row)
-                for key, value in row.items():
-                    if key != "iteration" and isinstance(value, (int, float)):
-                        writer.add_scalar(tb_name(key), value, self.iteration)
-                with open(self.history_path, "a") as fh:
-                    fh.write(json.dumps(row) + "\n")
+                write_history_row(writer, self.history_path, row)
                 now = time.time()
                 out_of_time = (self.config.max_minutes is not None
                                and now - started > 60.0 * self.config.max_minutes)

@@ -17,6 +17,17 @@ def tb_name(key: str) -> str:
     return "Perf/" + key
 
 
+def write_history_row(writer, history_path: str, row: dict) -> None:
+    """One iteration's row: every number to TensorBoard (step = row["iteration"]), the row to history.jsonl."""
+    import json
+
+    for key, value in row.items():
+        if key != "iteration" and isinstance(value, (int, float)):
+            writer.add_scalar(tb_name(key), value, row["iteration"])
+    with open(history_path, "a") as fh:
+        fh.write(json.dumps(row) + "\n")
+
+
 def describe_row(cfg, row: dict) -> str:
     sr = row["success_rate"]
     pm = row["mean_progress_max"]

@@ -35,7 +35,7 @@ from ..models.encoders import FeaturePipeline
 from ..models.methods import get_method
 from ..rl.adapter import RslRlVecEnv
 from ..rl.train import (RunConfig, _claim_run_dir, atomic_write_json, load_checkpoint, make_env,
-                        policy_groups, rsl_train_cfg, run_config_from_dir, start_run, tb_name)
+                        policy_groups, rsl_train_cfg, run_config_from_dir, start_run, write_history_row)
 from ..atomic import atomic_torch_save, atomic_write_bytes
 from ..safe_load import from_plain, to_plain
 from .augment import AugmentConfig, AugmentedPipeline, ImageAugment
@@ -263,11 +263,7 @@ class Distiller:
                        **{f"loss/{k}": float(v) for k, v in losses.items()},
                        **(self.env.dr_log() if hasattr(self.env, "dr_log") else {})}
                 rows.append(row)
-                for key, value in row.items():
-                    if key != "iteration" and isinstance(value, (int, float)):
-                        writer.add_scalar(tb_name(key), value, self.iteration)
-                with open(self.history_path, "a") as fh:
-                    fh.write(json.dumps(row) + "\n")
+                write_history_row(writer, self.history_path, row)
                 out_of_time = self.dcfg.max_minutes is not None and time.time() - started > 60 * self.dcfg.max_minutes
                 if self.iteration % self.dcfg.save_interval == 0 or self.iteration == total or out_of_time:
                     self.save()

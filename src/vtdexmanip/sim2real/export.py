@@ -30,7 +30,7 @@ import torch
 import torch.nn as nn
 
 from ..atomic import atomic_path
-from ..models.encoders import uint8_to_normalized
+from ..models.encoders import frozen_features
 from ..rl.train import Trainer, load_checkpoint, load_policy, run_config_from_dir
 from ..sim.hand import hand_names
 from ..tasks.base import PROPRIO_CLIP, VEL_SCALE
@@ -50,16 +50,7 @@ class _Features(nn.Module):
 
     def forward(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         out = dict(obs)
-        if self.vt is not None:
-            img = uint8_to_normalized(obs["image"], self.image_size)
-            out["vt_feat"] = self.vt.representation(img, obs["tactile"], mode="cls").float()
-        if self.v is not None:
-            img = uint8_to_normalized(obs["image"], self.image_size)
-            out["vis_feat"] = self.v.representation(img, mode="cls").float()
-        if self.backbone is not None:
-            out["vis_feat"] = self.backbone(obs["image"]).float()
-        if self.t is not None:
-            out["tac_feat"] = self.t.representation(tactile=obs["tactile"], mode="cls").float()
+        out.update(frozen_features(self, obs.get("image"), obs.get("tactile")))
         return out
 
 

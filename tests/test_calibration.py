@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 
 from vtdexmanip.calibrate import calibrate, card_markdown, make_policy, rollout, write_card
 from vtdexmanip.rl.train import RunConfig, Trainer, make_env
@@ -64,6 +65,22 @@ def test_critic_sees_privileged_state_actor_does_not(tmp_path):
     priv = asym.env.privileged_dim
     assert asym.alg.critic.state_enc.in_features == 48 + priv
     assert sym.alg.critic.state_enc.in_features == 48
+
+
+def test_privileged_actor_sees_the_privileged_group_and_reloads(tmp_path):
+    run = tmp_path / "priv"
+    from vtdexmanip.rl.train import train
+    from vtdexmanip.rl.checkpointing import load_policy
+    trainer = train(RunConfig(task="bottle_cap", method="base", num_envs=2, nthread=1, iterations=1,
+                              actor_privileged=True, out=str(run)), quiet=True)
+    priv = trainer.env.privileged_dim
+    first = lambda m: next(x for x in m.modules() if isinstance(x, torch.nn.Linear)).in_features  # noqa: E731
+    assert "privileged" in trainer.groups and first(trainer.alg.get_policy()) == 48 + priv
+    assert RunConfig(task="bottle_cap", actor_privileged=True).run_dir().endswith("base_privileged/seed0")
+    policy = load_policy(str(run))  # the saved config rebuilds the wider actor
+    assert first(policy.actor) == 48 + priv
+    obs = trainer.vec.get_observations()
+    assert policy(obs).shape == (2, trainer.env.num_actions)
 
 
 def test_paper_preset_follows_the_original_schedule_per_task():

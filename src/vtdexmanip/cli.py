@@ -124,6 +124,7 @@ def cmd_train(args) -> int:
     cfg = RunConfig(**ident, num_envs=args.num_envs,
                     iterations=args.iterations, nthread=args.threads, tactile=_tactile_config(args), out=args.out,
                     max_minutes=args.max_minutes, privileged=not args.no_privileged,
+                    actor_privileged=args.actor_privileged,
                     objects=_train_objects(args), camera=args.camera,
                     image_size=args.image_size, render_workers=args.render_workers,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
@@ -384,6 +385,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--object-scale", type=float, default=None, metavar="S",
                    help="scale for every --object file without its own @SCALE (lengths x S)")
     p.add_argument("--no-privileged", action="store_true", help="hand-over: the actor sees no privileged state")
+    p.add_argument("--actor-privileged", action="store_true",
+                   help="the actor also sees the task's privileged state (a feasibility controller or a "
+                        "distillation teacher; not a benchmark method)")
     p.add_argument("--camera", default="ego", choices=["ego", "arm", "third"])
     p.add_argument("--image-size", type=int, default=None, help="render size (default 224 paper, 112 quick)")
     p.add_argument("--render-workers", type=int, default=0, help="rendering processes (0 = in this process)")

@@ -129,7 +129,7 @@ def load_policy(run_dir, state=None, *, checkpoint: str | None = None, obs=None,
         obs, num_actions = vec.get_observations(), env.num_actions
         env.close()
     preset = cfg.resolved_preset()
-    groups = policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged)
+    groups = policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged, cfg.actor_privileged)
     train_cfg = rsl_train_cfg(preset, cfg.method, groups, critic_groups(groups, cfg.asymmetric))
     actor_class, actor_cfg = resolve_class(train_cfg["actor"])
     with contextlib.redirect_stdout(io.StringIO()):  # rsl_rl prints the groups; keep stdout for results

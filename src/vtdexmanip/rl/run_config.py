@@ -79,6 +79,9 @@ class RunConfig:
     """Rewrite checkpoints/latest.pt at least this often (wall time; None or 0: only every save_interval)."""
     privileged: bool = True
     """For tasks whose original actor saw privileged state (hand-over): keep feeding it."""
+    actor_privileged: bool = False
+    """The actor also sees the task's privileged state (object pose, joint angle, ...): for feasibility
+    controllers and distillation teachers. Not a benchmark method: its results are not the paper's Base."""
     objects: tuple[str, ...] | None = None
     """Train on these objects (names or user files PATH[@SCALE]) instead of the seen split; `train` stores
     user paths absolute."""
@@ -132,7 +135,8 @@ class RunConfig:
         return 224 if self.preset == "paper" else 112
 
     def run_dir(self) -> str:
-        return self.out or os.path.join("runs", self.task, self.method, f"seed{self.seed}")
+        method = self.method + ("_privileged" if self.actor_privileged else "")
+        return self.out or os.path.join("runs", self.task, method, f"seed{self.seed}")
 
 
 LEGACY_RUN_KEYS: dict[str, str] = {}

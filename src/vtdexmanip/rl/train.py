@@ -96,15 +96,18 @@ def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "s
                    backend=config.backend, device=config.device, dr=config.dr if dr else None)
     if pipeline is None:
         pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
-    groups = policy_groups(config.method, type(env.task), config.privileged)
+    groups = policy_groups(config.method, type(env.task), config.privileged, config.actor_privileged)
     critic = critic_groups(groups, config.asymmetric)
     vec_groups = list(dict.fromkeys(groups + critic))
     return env, RslRlVecEnv(env, groups=vec_groups, pipeline=pipeline), (groups, critic)
 
 
-def policy_groups(method_name: str, task_cls, privileged: bool = True) -> list[str]:
+def policy_groups(method_name: str, task_cls, privileged: bool = True, actor_privileged: bool = False) -> list[str]:
+    """The actor's observation groups: the method's, plus the task's privileged state where the original
+    actor saw it (hand-over, unless ``privileged`` is False) or where the run asks for a privileged-state
+    actor (``actor_privileged``: feasibility and teacher policies, not a benchmark method)."""
     groups = list(get_method(method_name).obs_groups)
-    if privileged and getattr(task_cls, "actor_privileged", False):
+    if actor_privileged or (privileged and getattr(task_cls, "actor_privileged", False)):
         groups.append("privileged")
     return groups
 

@@ -135,8 +135,9 @@ class Distiller:
         self.augment = ImageAugment(AugmentConfig.from_dict(dcfg.augment), seed=run.seed) \
             if dcfg.augment is not None else None
         pipeline = AugmentedPipeline(self.augment, inner) if self.augment is not None else inner
-        self.student_groups = policy_groups(run.method, type(self.env.task), run.privileged)
-        self.teacher_groups = policy_groups(teacher_cfg.method, type(self.env.task), teacher_cfg.privileged)
+        self.student_groups = policy_groups(run.method, type(self.env.task), run.privileged, run.actor_privileged)
+        self.teacher_groups = policy_groups(teacher_cfg.method, type(self.env.task), teacher_cfg.privileged,
+                                           teacher_cfg.actor_privileged)
         groups = list(dict.fromkeys(self.student_groups + self.teacher_groups))
         self.vec = RslRlVecEnv(self.env, groups=groups, pipeline=pipeline)
         s_cfg = rsl_train_cfg(preset, run.method, self.student_groups)["actor"]

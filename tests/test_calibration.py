@@ -120,3 +120,35 @@ def test_torch_thread_defaults(monkeypatch):
     assert torch_threads_for(RunConfig(method="v")) >= 1
     monkeypatch.setenv("VTDEX_LEGACY_THREADS", "1")
     assert torch_threads_for(RunConfig(method="t")) == 0
+
+
+def test_feasibility_run_adds_a_closed_loop_controller_to_the_card(tmp_path, capsys):
+    import json
+    import shutil
+    from pathlib import Path
+
+    from vtdexmanip.cli import main
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    run = tmp_path / "run"
+    shutil.copytree(docs / "results" / "reference" / "bottle_cap_t", run)  # eval writes eval.json into the run
+    cards = tmp_path / "cards"
+    cards.mkdir()
+    base = json.load(open(docs / "calibration" / "bottle_cap.json"))
+    base.pop("feasibility_policy", None)
+    (cards / "bottle_cap.json").write_text(json.dumps(base))
+    chance = json.dumps(base["policies"], sort_keys=True)
+    assert main(["calibrate", "--task", "bottle_cap", "--feasibility-run", str(run), "--feasibility-episodes", "1",
+                 "--out", str(cards)]) == 0
+    card = json.load(open(cards / "bottle_cap.json"))
+    assert json.dumps(card["policies"], sort_keys=True) == chance  # the chance policies were not rolled out again
+    fp = card["feasibility_policy"]
+    assert fp["method"] == "t" and not fp["actor_privileged"] and fp["env_steps"] == fp["iteration"] * 128 * 32
+    for split, n in (("seen", 10), ("unseen", 5)):
+        rates = [o["success_rate"] for o in fp[split]["objects"].values()]
+        assert len(rates) == n and fp[split]["objects_at_target"] == sum(r >= 0.9 for r in rates)
+        assert all(o["episodes"] == 1 for o in fp[split]["objects"].values())
+    md = (cards / "bottle_cap.md").read_text()
+    assert "feasibility (PPO `t`" in md and "| target met |" in md and card["command"] in md
+    assert main(["calibrate", "--task", "lever", "--feasibility-run", str(run), "--out", str(cards)]) == 2
+    assert "is a 'bottle_cap' run; the card is for 'lever'" in capsys.readouterr().err

@@ -8,6 +8,9 @@
   (``EnvConfig.action_ema``), which explores with slower, larger finger motions,
 * optionally ``feasibility``: an open-loop periodic finger motion found by a cross-entropy search
   on each object (a proof that the task can be solved in our physics), replayed from fresh resets,
+* optionally ``feasibility_policy``: a closed-loop controller, the deterministic actor of a trained run
+  (typically ``vtdex train --actor-privileged``: PPO given the task's privileged state), evaluated per
+  object from fresh noisy resets against the target of FEASIBILITY_TARGET on every object,
 
 and reports success per object and split, the mean per-episode maximum task progress, the mean
 per-step value of every reward term under the random policy, and the physics cost in env steps/s.
@@ -24,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 POLICIES = ("zero", "random", "smoothed_random")
+FEASIBILITY_TARGET = 0.9
+"""Success a feasibility controller must reach on every seen and unseen object."""
 SMOOTH_EMA = 0.25
 
 
@@ -253,6 +258,34 @@ def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool =
     return card
 
 
+def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: int = 12345,
+                           num_envs: int | None = None, log=print) -> dict:
+    """Evaluate the run in `run_dir` per object on both splits (mean action, fresh noisy resets) and
+    store it in ``card["feasibility_policy"]`` with how many objects reach FEASIBILITY_TARGET."""
+    from .rl.evaluate import evaluate
+    from .rl.run_config import run_config_from_dir
+
+    cfg = run_config_from_dir(run_dir)
+    if cfg.task != card["task"]:
+        raise ValueError(f"--feasibility-run {run_dir} is a {cfg.task!r} run; the card is for {card['task']!r}")
+    res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed)
+    preset = cfg.resolved_preset()
+    entry = {"run": os.path.abspath(run_dir), "method": cfg.method, "actor_privileged": cfg.actor_privileged,
+             "iteration": res["iteration"],
+             "env_steps": int(res["iteration"] * preset.num_envs * preset.num_steps_per_env),
+             "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET}
+    for split, e in res["splits"].items():
+        rates = [o["success_rate"] for o in e["objects"].values()]
+        entry[split] = {"success_rate": e["success_rate"], "objects": e["objects"],
+                        "objects_at_target": int(sum(r >= FEASIBILITY_TARGET for r in rates)),
+                        "objects_total": len(rates), "min_object_success": float(min(rates))}
+        log(f"{card['task']} {split} feasibility policy: {100 * e['success_rate']:.1f}%, "
+            f"{entry[split]['objects_at_target']} of {len(rates)} objects >= {100 * FEASIBILITY_TARGET:.0f}% "
+            f"(lowest {100 * min(rates):.0f}%)")
+    card["feasibility_policy"] = entry
+    return card
+
+
 def card_markdown(card: dict, command: str) -> str:
     lines = [f"# Calibration card: `{card['task']}`", "", f"Produced by `{command}` "
              f"(at least {card['episodes_per_split']} episodes per split and policy, the same number on every "
@@ -276,6 +309,16 @@ def card_markdown(card: dict, command: str) -> str:
             return f"{100 * e['success_rate']:.1f}%" + ("" if n == total else f" ({n} of {total} objects)")
 
         lines.append(f"| feasibility (open-loop search per object) | {_cell('seen')} | {_cell('unseen')} | | | |")
+    fp = card.get("feasibility_policy")
+    if fp:
+        def _pcell(split):
+            e = fp[split]
+            return (f"{100 * e['success_rate']:.1f}% ({e['objects_at_target']} of {e['objects_total']} objects "
+                    f">= {100 * fp['target']:.0f}%)")
+
+        kind = "privileged-state PPO" if fp["actor_privileged"] else f"PPO `{fp['method']}`"
+        lines.append(f"| feasibility ({kind}, {fp['env_steps'] / 1e6:.2f}M env steps) | {_pcell('seen')} | "
+                     f"{_pcell('unseen')} | | | |")
     lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",
               "| term | seen | unseen |", "|---|---|---|"]
     rs = card["reward_terms_random"]
@@ -301,6 +344,17 @@ def card_markdown(card: dict, command: str) -> str:
             for name, p in card["feasibility"].get(split, {}).get("objects", {}).items():
                 lines.append(f"| {split} | {name} | {100 * p['success_rate']:.0f}% ({p['episodes']} ep.) | "
                              f"{p['mean_progress_max']:.2f} |")
+    if fp:
+        lines += ["", f"Feasibility policy per object: the mean action of `{fp['run']}` (iteration {fp['iteration']}, "
+                  f"{fp['env_steps']:,} env steps; actor given the privileged state: {fp['actor_privileged']}), "
+                  f"{fp['episodes_per_object']} episodes per object from fresh noisy resets (seed {fp['seed']}); "
+                  f"target {100 * fp['target']:.0f}% on every object.", "",
+                  "| split | object | success | mean max progress | target met |", "|---|---|---|---|---|"]
+        for split in ("seen", "unseen"):
+            for name, p in fp[split]["objects"].items():
+                ok = "yes" if p["success_rate"] >= fp["target"] else "no"
+                lines.append(f"| {split} | {name} | {100 * p['success_rate']:.0f}% ({p['episodes']} ep.) | "
+                             f"{p['mean_progress_max']:.2f} | {ok} |")
     return "\n".join(lines) + "\n"
 
 

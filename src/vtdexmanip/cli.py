@@ -248,11 +248,24 @@ def cmd_view(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from .calibrate import calibrate, card_markdown, write_card
+    from .calibrate import add_feasibility_policy, calibrate, card_markdown, write_card
 
     quiet = args.json
     command = "vtdex calibrate " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [f"--task {args.task}"])
     existing = None
+    if args.feasibility_run:  # before any rollout: the run must be one of this task
+        from .rl.run_config import run_config_from_dir
+
+        run_task = run_config_from_dir(args.feasibility_run).task
+        if run_task != args.task:
+            print(f"vtdex calibrate: --feasibility-run {args.feasibility_run} is a {run_task!r} run; the card is "
+                  f"for {args.task!r} (give --task {run_task})", file=sys.stderr)
+            return 2
+    if args.feasibility_run and args.out and os.path.exists(os.path.join(args.out, f"{args.task}.json")) \
+            and not args.feasibility_only:
+        with open(os.path.join(args.out, f"{args.task}.json")) as f:
+            existing = json.load(f)
+        command = existing.get("command", command)
     if args.feasibility_only:
         if not args.out:
             print("vtdex calibrate: --feasibility-only adds to the card in --out DIR; give --out", file=sys.stderr)
@@ -273,11 +286,18 @@ def cmd_calibrate(args) -> int:
         command = existing.get("command", command)
     objects = tuple(o for o in (args.objects or "").split(",") if o) or None
     try:
-        card = calibrate(args.task, episodes=args.episodes, seed=args.seed, feasibility=args.feasibility,
-                         feasibility_episodes=args.feasibility_episodes, generations=args.generations,
-                         population=args.population, nthread=args.threads, resets=args.resets,
-                         horizon=args.horizon, objects=objects, card=existing,
-                         log=(lambda *a, **k: None) if quiet else print)
+        if existing is not None and not args.feasibility_only and not args.feasibility:
+            card = existing  # --feasibility-run adds to the card in --out; the chance policies stay as they are
+        else:
+            card = calibrate(args.task, episodes=args.episodes, seed=args.seed, feasibility=args.feasibility,
+                             feasibility_episodes=args.feasibility_episodes, generations=args.generations,
+                             population=args.population, nthread=args.threads, resets=args.resets,
+                             horizon=args.horizon, objects=objects, card=existing,
+                             log=(lambda *a, **k: None) if quiet else print)
+        if args.feasibility_run:
+            add_feasibility_policy(card, args.feasibility_run, episodes=args.feasibility_episodes,
+                                   log=(lambda *a, **k: None) if quiet else print)
+            card["feasibility_policy"]["command"] = "vtdex calibrate " + " ".join(sys.argv[2:])
     except ValueError as e:
         print(f"vtdex calibrate: {e}", file=sys.stderr)
         return 2
@@ -433,6 +453,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resets", type=int, default=4, help="noisy resets per candidate in the feasibility search")
     p.add_argument("--horizon", type=int, default=None, help="search horizon in steps (default: episode length)")
     p.add_argument("--objects", default=None, help="comma-separated objects to search (default: all)")
+    p.add_argument("--feasibility-run", default=None, metavar="RUN_DIR",
+                   help="evaluate this run (e.g. `vtdex train --actor-privileged`) per object as the card's "
+                        "closed-loop feasibility controller; --feasibility-episodes per object; adds to the "
+                        "card in --out when there is one")
     p.add_argument("--feasibility-only", action="store_true",
                    help="only run the feasibility search and merge it into the existing card in --out")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")

@@ -78,3 +78,31 @@ def test_bad_teachers_and_students_are_refused(teacher, tmp_path, capsys):
     assert "not a run folder" in capsys.readouterr().err
     assert main(["distill", "--resume", teacher]) == 2
     assert "is a PPO run" in capsys.readouterr().err
+
+
+def test_sigterm_finishes_the_iteration_saves_and_resumes(teacher, tmp_path, monkeypatch):
+    import os
+    import signal
+
+    from vtdexmanip.sim2real import distill as dmod
+
+    before = signal.getsignal(signal.SIGTERM)
+    calls = {"n": 0}
+    step = dmod.RslRlVecEnv.step
+
+    def step_then_signal(self, actions):
+        calls["n"] += 1
+        if calls["n"] == 6:  # inside iteration 2 (4 steps per iteration)
+            os.kill(os.getpid(), signal.SIGTERM)
+        return step(self, actions)
+
+    monkeypatch.setattr(dmod.RslRlVecEnv, "step", step_then_signal)
+    d = _student(teacher, tmp_path / "s", 5, save_interval=100)  # no periodic save before the signal's
+    assert d.interrupted == "SIGTERM" and d.iteration == 2
+    assert load_checkpoint(str(tmp_path / "s"))["iteration"] == 2
+    assert signal.getsignal(signal.SIGTERM) == before
+    monkeypatch.setattr(dmod.RslRlVecEnv, "step", step)
+    resumed = distill(None, None, resume=str(tmp_path / "s"), quiet=True, iterations=3)
+    assert resumed.iteration == 3 and resumed.interrupted is None
+    rows = [json.loads(x) for x in (tmp_path / "s" / "history.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3]

@@ -335,6 +335,12 @@ def cmd_distill(args) -> int:
                 **({"num_steps_per_env": args.steps_per_env} if args.steps_per_env else {}),
                 **({"learning_rate": args.learning_rate} if args.learning_rate else {}))
     print(f"student run folder: {d.run_dir} (iteration {d.iteration}); evaluate it with `vtdex eval {d.run_dir}`")
+    if d.interrupted:
+        import signal
+
+        print(f"vtdex distill: stopped by {d.interrupted} at iteration {d.iteration} (checkpoint saved); continue "
+              f"with `vtdex distill --resume {d.run_dir}`", file=sys.stderr)
+        return 128 + int(getattr(signal, d.interrupted))
     return 0
 
 

@@ -20,7 +20,6 @@ import json
 import os
 import signal
 import sys
-import threading
 import time
 from typing import Any
 
@@ -41,6 +40,7 @@ from .checkpointing import (RunPolicy, load_checkpoint, load_policy, load_policy
                             policy_only_checkpoint, prepare_torch)
 from .run_config import (PAPER_SIXTEEN_MINIBATCHES, PAPER_TASK_OVERRIDES, PRESETS, PPOPreset,  # noqa: F401
                          RunConfig, run_config_from_dict, run_config_from_dir)
+from .signals import install_stop_handlers, restore_handlers
 from .train_log import (LOG_EVERY, LOG_SECONDS, PlainLog, describe_row, progress_bar, tb_name,  # noqa: F401
                         write_history_row)
 
@@ -389,19 +389,10 @@ class Trainer:
     # -- signals -------------------------------------------------------------------------------------------------
     def _install_signal_handlers(self) -> dict | None:
         """SIGINT / SIGTERM: finish the iteration, save, stop (only possible in the main thread)."""
-        if threading.current_thread() is not threading.main_thread():
-            return None
-        previous = {}
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                previous[sig] = signal.signal(sig, self._on_signal)
-            except (ValueError, OSError):  # not settable here (e.g. an embedding interpreter)
-                continue
-        return previous
+        return install_stop_handlers(self._on_signal)
 
     def _restore_signal_handlers(self, previous: dict | None) -> None:
-        for sig, handler in (previous or {}).items():
-            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+        restore_handlers(previous)
 
     def _on_signal(self, signum, _frame) -> None:
         name = signal.Signals(signum).name

@@ -24,6 +24,7 @@ import hashlib
 import io
 import json
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -34,6 +35,7 @@ import torch
 from ..models.encoders import FeaturePipeline
 from ..models.methods import get_method
 from ..rl.adapter import RslRlVecEnv
+from ..rl.signals import install_stop_handlers, restore_handlers
 from ..rl.train import (RunConfig, _claim_run_dir, atomic_write_json, load_checkpoint, make_env,
                         policy_groups, rsl_train_cfg, run_config_from_dir, start_run, write_history_row)
 from ..atomic import atomic_torch_save, atomic_write_bytes
@@ -157,7 +159,9 @@ class Distiller:
         with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # rsl_rl prints the models
             self.alg = Distillation.construct_algorithm(self.vec.get_observations(), self.vec, self.train_cfg, "cpu")
-        self.iteration = 0
+        self.iteration = self.saved_iteration = 0
+        self.interrupted: str | None = None  # "SIGINT" / "SIGTERM" when a signal stopped train()
+        self._stop: str | None = None
         self.history_path = os.path.join(self.run_dir, "history.jsonl")
 
     def load_teacher(self, path: str) -> None:
@@ -199,6 +203,7 @@ class Distiller:
         if keep:
             atomic_torch_save(state, path)
         atomic_torch_save(state, latest)
+        self.saved_iteration = self.iteration
         return path
 
     def load(self, run_dir: str) -> None:
@@ -208,7 +213,7 @@ class Distiller:
             raise ValueError(f"{run_dir} holds no distillation state (a policy-only or PPO checkpoint); resume "
                              "PPO runs with `vtdex train --resume`")
         self.alg.load(d["alg"], {"student": True, "teacher": True, "optimizer": True}, strict=True)
-        self.iteration = int(state["iteration"])
+        self.iteration = self.saved_iteration = int(state["iteration"])
         torch.set_rng_state(d["torch_rng"])
         if self.augment is not None and d.get("augment_rng") is not None:
             self.augment.set_state(d["augment_rng"])
@@ -239,8 +244,10 @@ class Distiller:
         steps_per_it = self.dcfg.num_steps_per_env * self.env.num_envs
         started = last_print = time.time()
         rows = []
+        self.interrupted = self._stop = None
+        previous_handlers = install_stop_handlers(self._on_signal)
         try:
-            while self.iteration < total:
+            while self.iteration < total and self._stop is None:
                 t0 = time.time()
                 gap = []
                 with torch.inference_mode():
@@ -277,9 +284,21 @@ class Distiller:
                           flush=True)
                 if out_of_time:
                     break
+            if self._stop is not None:
+                self.interrupted = self._stop
+                if self.iteration > self.saved_iteration:
+                    self.save(keep=False)
         finally:
+            restore_handlers(previous_handlers)
             writer.close()
         return rows
+
+    def _on_signal(self, signum, _frame) -> None:
+        name = signal.Signals(signum).name
+        if self._stop is None:
+            self._stop = name
+            print(f"vtdex distill: {name}: finishing iteration {self.iteration + 1}, then saving a checkpoint and "
+                  "stopping", file=sys.stderr, flush=True)
 
 
 def distill(teacher: str | None, method: str | None, *, out: str | None = None, resume: str | None = None,

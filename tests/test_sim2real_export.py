@@ -111,3 +111,13 @@ def test_export_without_checkpoint_or_of_a_non_export_file_names_the_fix(tmp_pat
     onnx.save(helper.make_model(g, ir_version=8, opset_imports=[helper.make_opsetid("", 17)]), str(bogus))
     with pytest.raises(ValueError, match="not a vtdexmanip policy export"):
         ExportedPolicy(str(bogus))
+
+
+def test_parity_rollout_feeds_the_runs_own_rollout_to_the_file(tiny_t, tmp_path, monkeypatch):
+    from vtdexmanip.sim2real.export import parity_rollout
+
+    monkeypatch.setitem(tr.PRESETS, "quick", dataclasses.replace(tr.PRESETS["quick"], hidden_dims=(32, 32)))
+    path = export_run(tiny_t, "onnx", out=str(tmp_path / "policy.onnx"))
+    res = parity_rollout(tiny_t, path, steps=3, num_envs=2)
+    assert res["torch"].shape == res["exported_actions"].shape == (6, 20) and res["kind"] == "onnx"
+    assert res["max_abs_diff"] < 1e-4 and np.abs(res["torch"]).max() > 0

@@ -237,3 +237,36 @@ class ExportedPolicy:
             actions, targets = self._module(*[torch.from_numpy(np.ascontiguousarray(feeds[n]))
                                               for n in self.input_names])
         return actions.numpy(), targets.numpy()
+
+
+def parity_rollout(run_dir: str, exported: str, steps: int = 50, num_envs: int = 8, seed: int = 7) -> dict:
+    """Roll out the run's torch actor (mean action) for `steps` policy steps in `num_envs` envs, feed the
+    same raw sensor values (joint angles / velocities, tactile bits, frames, privileged state) to the
+    exported file and compare: ``{"torch": (steps*envs, A), "exported": ..., "max_abs_diff": float, ...}``."""
+    from ..rl.checkpointing import load_policy as load_run_policy
+    from ..rl.train import build_run_env
+
+    cfg = run_config_from_dir(run_dir)
+    policy = ExportedPolicy(exported)
+    env, vec, _ = build_run_env(cfg, num_envs, seed, dr=False)
+    actor = load_run_policy(run_dir, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)
+    obs = vec.get_observations()
+    want, got = [], []
+    try:
+        with torch.inference_mode():
+            for _ in range(steps):
+                a = actor(obs)
+                raw = env.observations
+                feeds = {"joint_pos": env.sim.qpos[:, env.hand_qadr], "joint_vel": env.sim.qvel[:, env.hand_dadr]}
+                feeds.update({k: raw[k] for k in ("tactile", "image", "privileged") if k in policy.input_names})
+                actions, _ = policy(**{k: feeds[k] for k in policy.input_names})
+                want.append(a.numpy().copy())
+                got.append(actions)
+                obs, *_ = vec.step(a)
+    finally:
+        env.close()
+    want_a, got_a = np.concatenate(want), np.concatenate(got)
+    diff = np.abs(want_a - got_a)
+    return {"run": run_dir, "exported": exported, "kind": policy.kind, "steps": steps, "num_envs": num_envs,
+            "torch": want_a, "exported_actions": got_a, "max_abs_diff": float(diff.max()),
+            "mean_abs_diff": float(diff.mean())}

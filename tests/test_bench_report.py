@@ -48,6 +48,21 @@ def test_grid_expands_task_method_seed_variant(tmp_path):
     assert a.fingerprint() == b.fingerprint() != c.fingerprint()
 
 
+def test_backend_and_device_reach_every_run_and_only_the_backend_is_identity(tmp_path):
+    path = _grid(tmp_path)
+    cpu = load_grid(path).specs[0]
+    warp = load_grid(path, train={"backend": "warp", "device": "cuda:0"}).specs[0]
+    argv = warp.train_argv(resume=False)
+    assert argv[argv.index("--backend") + 1] == "warp" and argv[argv.index("--device") + 1] == "cuda:0"
+    other_device = load_grid(path, train={"backend": "warp", "device": "cpu"}).specs[0]
+    assert warp.fingerprint() == other_device.fingerprint() != cpu.fingerprint()
+    assert "--backend" not in cpu.train_argv(resume=False)
+    priv = load_grid(_grid(tmp_path, train={"actor_privileged": True, "dr": True})).specs[0]
+    assert {"--actor-privileged", "--dr"} <= set(priv.train_argv(resume=False))
+    with pytest.raises(GridError, match="the command line.backend must be one of cpu, warp, got 'gpu'"):
+        load_grid(path, train={"backend": "gpu"})
+
+
 @pytest.mark.parametrize("over, words", [
     ({"tasks": ["bottlecap"]}, ["unknown task 'bottlecap'", "bottle_cap", "vtdex tasks"]),
     ({"methods": ["T-Pretrain"]}, ["unknown method 'T-Pretrain'", "t_pretrain", "vtdex methods"]),

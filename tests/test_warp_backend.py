@@ -59,6 +59,34 @@ def test_cli_backend_options():
     assert build_parser().parse_args(["eval", "runs/x"]).backend is None  # eval: the run's own back end
     with pytest.raises(SystemExit):
         build_parser().parse_args(["train", "--backend", "gpu"])
+    for argv in (["view", "--out", "x.gif", "--steps", "2"], ["bench", "grids/smoke.yaml"]):
+        assert build_parser().parse_args(argv).backend is None  # view: the run's (else cpu); bench: the grid's
+        args = build_parser().parse_args(argv + ["--backend", "warp", "--device", "cuda:0"])
+        assert (args.backend, args.device) == ("warp", "cuda:0")
+
+
+@pytest.mark.warp
+def test_view_rolls_out_on_the_warp_backend(tmp_path, monkeypatch):
+    """`vtdex view --backend warp`: the same frames as the C back end up to float32 round-off."""
+    pytest.importorskip("mujoco_warp")
+    import imageio.v2 as imageio
+
+    from vtdexmanip.sim import warp_sim
+    from vtdexmanip.view import render_rollout
+
+    built = []
+    init = warp_sim.WarpSim.__init__
+    monkeypatch.setattr(warp_sim.WarpSim, "__init__", lambda self, *a, **k: built.append(k.get("device"))
+                        or init(self, *a, **k))
+
+    frames = {}
+    for backend in ("cpu", "warp"):
+        out = render_rollout("lever", str(tmp_path / f"{backend}.gif"), 4, size=64, backend=backend,
+                             device="cpu" if backend == "warp" else None)
+        frames[backend] = np.stack(imageio.mimread(out)).astype(float)
+    assert built == ["cpu"]  # one WarpSim, on the Warp CPU device, for the warp rollout only
+    assert frames["cpu"].shape == frames["warp"].shape and frames["cpu"].shape[0] == 2
+    assert np.abs(frames["cpu"] - frames["warp"]).mean() < 2.0  # grey levels out of 255
 
 
 @pytest.mark.warp

@@ -239,7 +239,7 @@ def cmd_view(args) -> int:
 
     if args.steps:
         path = render_rollout(args.task, args.out, args.steps, camera=args.camera, obj=args.object,
-                              size=args.size, run_dir=args.run)
+                              size=args.size, run_dir=args.run, backend=args.backend, device=args.device)
     else:
         path = render_task_image(args.task, args.out, camera=args.camera, obj=args.object, size=args.size,
                                  run_dir=args.run)
@@ -484,6 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=0, help="record a rollout of K policy steps (.mp4 or .gif)")
     p.add_argument("--run", default=None, metavar="RUN_DIR", help="roll out this run's policy (default: random)")
     p.add_argument("--out", required=True)
+    _add_backend_args(p, default=None)
     p.set_defaults(func=cmd_view)
     p = sub.add_parser("distill", help="distil a state/tactile teacher run into a vision student (DAgger)")
     p.add_argument("--teacher", default=None, metavar="RUN_DIR", help="the teacher's run folder (method t, base, ...)")

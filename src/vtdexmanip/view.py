@@ -47,10 +47,13 @@ def render_task_image(task_name: str | None, out: str, camera: str = "ego", obj:
 
 
 def render_rollout(task_name: str | None, out: str, steps: int, camera: str = "ego", obj: str | None = None,
-                   size: int = 320, run_dir: str | None = None, seed: int = 0, fps: int = 30) -> str:
+                   size: int = 320, run_dir: str | None = None, seed: int = 0, fps: int = 30,
+                   backend: str | None = None, device: str | None = None) -> str:
     """A short rollout as a video (.mp4 through imageio-ffmpeg, or .gif): random actions, or the mean
     action of a trained run's policy when `run_dir` is given (on `obj`, by default the run's first training
-    object, else the first seen one). Frames are drawn every other policy step."""
+    object, else the first seen one). Frames are drawn every other policy step. `backend` / `device`
+    choose the physics (default: the run's, else cpu); frames are drawn with EGL from the state either
+    back end leaves on the host."""
     import imageio.v2 as imageio
     import torch
 
@@ -70,12 +73,13 @@ def render_rollout(task_name: str | None, out: str, steps: int, camera: str = "e
 
         cfg.num_envs = 1
         cfg.objects = (obj,) if obj else None
+        cfg.backend, cfg.device = backend or cfg.backend, device or cfg.device
         prepare_torch(cfg)
         env, vec, _ = build_run_env(cfg, 1, cfg.seed, "seen", objects=cfg.objects)
         policy = load_policy(run_dir, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)
     else:
         env = VTDexEnv(make_task(task_name), EnvConfig(num_envs=1, objects=(obj,) if obj else None, nthread=1,
-                                                        seed=seed))
+                                                        seed=seed, backend=backend or "cpu", device=device))
         env.reset(seed=seed)
     renderer = BatchRenderer(env.object_models, env.object_index, camera, size)
     frames = []

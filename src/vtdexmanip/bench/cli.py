@@ -14,7 +14,7 @@ def cmd_bench(args) -> int:
     if args.address and args.num_cpus is not None:
         raise ValueError("--num-cpus sizes the local Ray; a cluster given with --address has its own CPUs "
                          "(set them with `ray start --num-cpus`)")
-    grid = load_grid(args.grid, out=args.out)
+    grid = load_grid(args.grid, out=args.out, train={"backend": args.backend, "device": args.device})
     if args.dry_run:
         dry_run(grid, args.max_concurrent, args.num_cpus)
         return 0
@@ -43,6 +43,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-concurrent", type=int, default=None, help="at most this many runs at a time")
     p.add_argument("--out", default=None, help="root of the run folders (default: the grid's out)")
     p.add_argument("--dry-run", action="store_true", help="list the runs and their estimated cost; run nothing")
+    p.add_argument("--backend", choices=["cpu", "warp"], default=None,
+                   help="physics of every run (default: the grid's train.backend, else cpu); part of a run's identity")
+    p.add_argument("--device", default=None,
+                   help="Warp device of --backend warp (cpu, cuda:0); not part of a run's identity")
     p.set_defaults(func=cmd_bench)
     p = sub.add_parser("report", help="Tables 2-7 (Markdown + CSV) and Figure 3 (PNG) from run folders")
     p.add_argument("runs_dir", metavar="RUNS_DIR", nargs="+", help="folders searched for run folders")

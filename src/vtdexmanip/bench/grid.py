@@ -44,7 +44,10 @@ TRAIN_KEYS = {
     "weights": ("--weights", "weights"), "random_weights": ("--random-weights", "flag"),
     "bf16": ("--bf16", "flag"), "action_ema": ("--action-ema", "float"), "symmetric": ("--symmetric", "flag"),
     "no_privileged": ("--no-privileged", "flag"), "object": ("--object", "list"),
+    "backend": ("--backend", "str"), "device": ("--device", "str"), "dr": ("--dr", "flag"),
+    "actor_privileged": ("--actor-privileged", "flag"),
 }
+BACKENDS = ("cpu", "warp")
 VARIANT_KEYS = {"name", "train", "tasks", "methods"}
 EVAL_COND_KEYS = {"name", "tac_noise", "tac_hysteresis", "tac_threshold", "mask"}
 EVAL_KEYS = {"episodes", "splits", "num_envs", "seed"}
@@ -144,7 +147,7 @@ class RunSpec:
                 if k in ("task", "method", "seed", "variant", "train", "evals", "episodes", "splits",
                          "eval_num_envs", "eval_seed")}
         keep["train"] = {k: v for k, v in keep["train"].items()
-                         if k not in ("checkpoint_minutes", "max_minutes", "render_workers")}
+                         if k not in ("checkpoint_minutes", "max_minutes", "render_workers", "device")}
         return hashlib.sha256(json.dumps(keep, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
     def estimate(self) -> dict:
@@ -251,14 +254,18 @@ def _check_train(where: str, train: dict, path: str) -> dict:
         raise GridError(f"{path}: {where}.camera must be ego, arm or third, got {out['camera']!r}")
     if out.get("mask") not in (None, "vis", "tac"):
         raise GridError(f"{path}: {where}.mask must be vis or tac, got {out['mask']!r}")
+    if out.get("backend") not in (None, *BACKENDS):
+        raise GridError(f"{path}: {where}.backend must be one of {', '.join(BACKENDS)}, got {out['backend']!r}")
     for key in ("num_envs", "iterations"):
         if out.get(key) is not None and out[key] < 1:
             raise GridError(f"{path}: {where}.{key} must be >= 1, got {out[key]}")
     return out
 
 
-def load_grid(path: str, out: str | None = None) -> Grid:
-    """Read and check a grid file; every run it expands to is validated (tasks, methods, keys, values)."""
+def load_grid(path: str, out: str | None = None, train: dict | None = None) -> Grid:
+    """Read and check a grid file; every run it expands to is validated (tasks, methods, keys, values).
+    `train` (grid train keys, e.g. ``{"backend": "warp", "device": "cuda:0"}`` from `vtdex bench
+    --backend/--device`) overrides the file's train options of every run."""
     import yaml
 
     if not os.path.isfile(path):
@@ -287,7 +294,9 @@ def load_grid(path: str, out: str | None = None) -> Grid:
         if m not in METHODS:
             raise GridError(f"{path}: unknown method {m!r} in methods; known methods: {', '.join(METHODS)} "
                             "(`vtdex methods`)")
-    train = _check_train("train", data.get("train") or {}, path)
+    train_opts = _check_train("train", data.get("train") or {}, path)
+    overrides = _check_train("the command line", {k: v for k, v in (train or {}).items() if v is not None}, path)
+    train = train_opts
     variants = data.get("variants") or [{"name": "default"}]
     if not isinstance(variants, list):
         raise GridError(f"{path}: variants must be a list of {{name: ..., train: {{...}}}}")
@@ -308,7 +317,7 @@ def load_grid(path: str, out: str | None = None) -> Grid:
         for m in vmethods:
             if m not in methods:
                 raise GridError(f"{path}: variants[{k}] ({vname}) names method {m!r}, which is not in methods")
-        parsed_variants.append((vname, {**train, **vtrain}, vtasks, vmethods))
+        parsed_variants.append((vname, {**train, **vtrain, **overrides}, vtasks, vmethods))
     evals = []
     for k, e in enumerate(data.get("evals") or [{"name": "default"}]):
         _check_keys(f"evals[{k}]", e, EVAL_COND_KEYS, path)

@@ -150,5 +150,13 @@ def test_feasibility_run_adds_a_closed_loop_controller_to_the_card(tmp_path, cap
         assert all(o["episodes"] == 1 for o in fp[split]["objects"].values())
     md = (cards / "bottle_cap.md").read_text()
     assert "feasibility (PPO `t`" in md and "| target met |" in md and card["command"] in md
+    # the same controller with sampled actions: a second row; the card's controller is the better of the two
+    assert main(["calibrate", "--task", "bottle_cap", "--feasibility-run", str(run), "--feasibility-episodes", "1",
+                 "--feasibility-stochastic", "--out", str(cards)]) == 0
+    card = json.load(open(cards / "bottle_cap.json"))
+    assert set(card["feasibility_policies"]) == {"mean", "sampled"} and (run / "eval_stochastic.json").exists()
+    assert card["feasibility_policy"] in card["feasibility_policies"].values()
+    md = (cards / "bottle_cap.md").read_text()
+    assert "mean actions)" in md and "sampled actions)" in md
     assert main(["calibrate", "--task", "lever", "--feasibility-run", str(run), "--out", str(cards)]) == 2
     assert "is a 'bottle_cap' run; the card is for 'lever'" in capsys.readouterr().err

@@ -41,6 +41,12 @@ def test_load_policy_acts_like_the_trainers_policy(tmp_path, tiny):
     assert isinstance(policy, RunPolicy) and policy.iteration == 2 and not policy.actor.training
     with torch.inference_mode():
         torch.testing.assert_close(policy(obs), expected, rtol=0, atol=0)
+    with torch.inference_mode():  # sampled actions: around the mean, from torch's RNG
+        torch.manual_seed(0)
+        a = policy(obs, stochastic=True)
+        torch.manual_seed(0)
+        torch.testing.assert_close(policy(obs, stochastic=True), a, rtol=0, atol=0)
+        assert (a - expected).abs().max() > 1e-3
     policy2 = load_policy(run, obs=obs, num_actions=trainer.env.num_actions)
     with torch.inference_mode():
         torch.testing.assert_close(policy2(obs), expected, rtol=0, atol=0)

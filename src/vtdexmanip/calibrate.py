@@ -259,21 +259,24 @@ def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool =
 
 
 def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: int = 12345,
-                           num_envs: int | None = None, log=print) -> dict:
-    """Evaluate the run in `run_dir` per object on both splits (mean action, fresh noisy resets) and
-    store it in ``card["feasibility_policy"]`` with how many objects reach FEASIBILITY_TARGET."""
+                           num_envs: int | None = None, log=print, stochastic: bool = False) -> dict:
+    """Evaluate the run in `run_dir` per object on both splits (mean action, or with `stochastic` actions
+    sampled from its Gaussian; fresh noisy resets) and store it in ``card["feasibility_policy"]`` with
+    how many objects reach FEASIBILITY_TARGET. The mean and the sampled controller each go into the card
+    (``feasibility_policy`` is the better of the two by objects at target, then by success)."""
     from .rl.evaluate import evaluate
     from .rl.run_config import run_config_from_dir
 
     cfg = run_config_from_dir(run_dir)
     if cfg.task != card["task"]:
         raise ValueError(f"--feasibility-run {run_dir} is a {cfg.task!r} run; the card is for {card['task']!r}")
-    res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed)
+    res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed, stochastic=stochastic)
     preset = cfg.resolved_preset()
     entry = {"run": os.path.abspath(run_dir), "method": cfg.method, "actor_privileged": cfg.actor_privileged,
              "iteration": res["iteration"],
              "env_steps": int(res["iteration"] * preset.num_envs * preset.num_steps_per_env),
-             "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET}
+             "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET,
+             "actions": "sampled" if stochastic else "mean"}
     for split, e in res["splits"].items():
         rates = [o["success_rate"] for o in e["objects"].values()]
         entry[split] = {"success_rate": e["success_rate"], "objects": e["objects"],
@@ -282,7 +285,16 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
         log(f"{card['task']} {split} feasibility policy: {100 * e['success_rate']:.1f}%, "
             f"{entry[split]['objects_at_target']} of {len(rates)} objects >= {100 * FEASIBILITY_TARGET:.0f}% "
             f"(lowest {100 * min(rates):.0f}%)")
-    card["feasibility_policy"] = entry
+    kind = entry["actions"]
+    kept = {k: e for k, e in card.get("feasibility_policies", {}).items()
+            if (e["run"], e["iteration"]) == (entry["run"], entry["iteration"])}  # another run / checkpoint: replaced
+    card["feasibility_policies"] = {**kept, kind: entry}
+
+    def score(e):
+        return (sum(e[s]["objects_at_target"] for s in ("seen", "unseen")),
+                sum(e[s]["success_rate"] for s in ("seen", "unseen")))
+
+    card["feasibility_policy"] = max(card["feasibility_policies"].values(), key=score)
     return card
 
 
@@ -311,14 +323,15 @@ def card_markdown(card: dict, command: str) -> str:
         lines.append(f"| feasibility (open-loop search per object) | {_cell('seen')} | {_cell('unseen')} | | | |")
     fp = card.get("feasibility_policy")
     if fp:
-        def _pcell(split):
-            e = fp[split]
-            return (f"{100 * e['success_rate']:.1f}% ({e['objects_at_target']} of {e['objects_total']} objects "
-                    f">= {100 * fp['target']:.0f}%)")
+        def _pcell(e, split):
+            s = e[split]
+            return (f"{100 * s['success_rate']:.1f}% ({s['objects_at_target']} of {s['objects_total']} objects "
+                    f">= {100 * e['target']:.0f}%)")
 
-        kind = "privileged-state PPO" if fp["actor_privileged"] else f"PPO `{fp['method']}`"
-        lines.append(f"| feasibility ({kind}, {fp['env_steps'] / 1e6:.2f}M env steps) | {_pcell('seen')} | "
-                     f"{_pcell('unseen')} | | | |")
+        for e in card.get("feasibility_policies", {"mean": fp}).values():
+            kind = "privileged-state PPO" if e["actor_privileged"] else f"PPO `{e['method']}`"
+            lines.append(f"| feasibility ({kind}, {e['env_steps'] / 1e6:.2f}M env steps, {e.get('actions', 'mean')} "
+                         f"actions) | {_pcell(e, 'seen')} | {_pcell(e, 'unseen')} | | | |")
     lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",
               "| term | seen | unseen |", "|---|---|---|"]
     rs = card["reward_terms_random"]
@@ -345,7 +358,9 @@ def card_markdown(card: dict, command: str) -> str:
                 lines.append(f"| {split} | {name} | {100 * p['success_rate']:.0f}% ({p['episodes']} ep.) | "
                              f"{p['mean_progress_max']:.2f} |")
     if fp:
-        lines += ["", f"Feasibility policy per object: the mean action of `{fp['run']}` (iteration {fp['iteration']}, "
+        what = "actions sampled from the Gaussian" if fp.get("actions") == "sampled" else "the mean action"
+        lines += ["", f"Feasibility policy per object ({what}, the better of the rows above): `{fp['run']}` "
+                  f"(iteration {fp['iteration']}, "
                   f"{fp['env_steps']:,} env steps; actor given the privileged state: {fp['actor_privileged']}), "
                   f"{fp['episodes_per_object']} episodes per object from fresh noisy resets (seed {fp['seed']}); "
                   f"target {100 * fp['target']:.0f}% on every object.", "",

@@ -214,7 +214,7 @@ def cmd_eval(args) -> int:
         raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
     result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
                       seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object,
-                      backend=args.backend, device=args.device)
+                      backend=args.backend, device=args.device, stochastic=args.stochastic)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -296,6 +296,7 @@ def cmd_calibrate(args) -> int:
                              log=(lambda *a, **k: None) if quiet else print)
         if args.feasibility_run:
             add_feasibility_policy(card, args.feasibility_run, episodes=args.feasibility_episodes,
+                                   stochastic=args.feasibility_stochastic,
                                    log=(lambda *a, **k: None) if quiet else print)
             card["feasibility_policy"]["command"] = "vtdex calibrate " + " ".join(sys.argv[2:])
     except ValueError as e:
@@ -439,6 +440,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--object", action="append", default=None, metavar="NAME|PATH[@SCALE]",
                    help="evaluate on these objects instead (reported as split 'objects'); repeatable")
     p.add_argument("--episodes", type=int, default=100, help="episodes per object")
+    p.add_argument("--stochastic", action="store_true",
+                   help="sample actions from the policy's Gaussian as in training (default: the mean action, "
+                        "the benchmark's measure); written to eval_stochastic.json")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--seed", type=int, default=12345)
     p.add_argument("--checkpoint", default=None, metavar="PATH",
@@ -463,6 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate this run (e.g. `vtdex train --actor-privileged`) per object as the card's "
                         "closed-loop feasibility controller; --feasibility-episodes per object; adds to the "
                         "card in --out when there is one")
+    p.add_argument("--feasibility-stochastic", action="store_true",
+                   help="--feasibility-run samples actions from the policy's Gaussian (default: the mean action)")
     p.add_argument("--feasibility-only", action="store_true",
                    help="only run the feasibility search and merge it into the existing card in --out")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")

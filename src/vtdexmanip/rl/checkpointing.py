@@ -84,8 +84,9 @@ class RunPolicy:
     iteration: int
     checkpoint: str
 
-    def __call__(self, obs):
-        return self.actor(obs)
+    def __call__(self, obs, stochastic: bool = False):
+        """The mean action; with `stochastic`, an action sampled from the policy's Gaussian (torch's RNG)."""
+        return self.actor(obs, stochastic_output=True) if stochastic else self.actor(obs)
 
 
 def prepare_torch(config: RunConfig) -> None:

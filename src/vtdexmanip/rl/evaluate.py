@@ -23,8 +23,10 @@ CHOSEN_OBJECTS = "objects"
 
 def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_envs: int | None = None,
              seed: int = 12345, checkpoint: str | None = None, tactile: TactileConfig | dict | None = None,
-             objects=None, backend: str | None = None, device: str | None = None) -> dict:
-    """Roll out the mean action until `episodes` episodes per object have finished.
+             objects=None, backend: str | None = None, device: str | None = None, stochastic: bool = False) -> dict:
+    """Roll out the mean action until `episodes` episodes per object have finished (with `stochastic`:
+    actions sampled from the policy's Gaussian, as in training, seeded by the run's seed; the file
+    becomes ``eval_stochastic.json``; the benchmark's numbers are the mean action's).
 
     Success is the latched success of each finished episode. `checkpoint` (a file, e.g.
     ``RUN/checkpoints/model_<it>.pt``) replaces the run's ``latest.pt``. `tactile` (a `TactileConfig`, or
@@ -69,6 +71,7 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     result = {"run": run_dir, "task": cfg.task, "method": cfg.method, "iteration": int(state["iteration"]),
               "checkpoint": checkpoint or os.path.join(run_dir, "checkpoints", "latest.pt"),
               "episodes_per_object": episodes, "seed": seed, "tactile": (tactile or cfg.tactile).to_dict(),
+              "actions": "sampled" if stochastic else "mean",
               "splits": {}}
     chosen_names: list[str] = []
     policy = pipeline = None
@@ -91,7 +94,7 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
         progress = [[] for _ in names]
         with torch.inference_mode():
             while counts.min() < episodes:
-                actions = policy(obs)
+                actions = policy(obs, stochastic=stochastic)
                 obs, _, _, _ = vec.step(actions)
                 ep = env.last_episode
                 if ep is None:
@@ -112,7 +115,9 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     tags = [f"{k}={v}" for k, v in sorted((tactile.to_dict() if tactile else {}).items()) if v is not None]
     if chosen_names:
         tags.append("objects=" + "+".join(chosen_names))
-    name = "eval.json" if tactile is None and not chosen_names else \
+    if stochastic:
+        tags.append("stochastic")
+    name = "eval.json" if tactile is None and not chosen_names and not stochastic else \
         "eval_" + "_".join(tags).replace(" ", "").replace(os.sep, "_") + ".json"
     atomic_write_json(os.path.join(run_dir, name), result)
     result["file"] = os.path.join(run_dir, name)

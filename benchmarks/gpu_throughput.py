@@ -12,8 +12,9 @@ back end (C MuJoCo, `mujoco.batch`) on the same task and N. Prints one JSON obje
 ``--vision`` adds end-to-end steps/s with images: after every env step each structure group renders its
 worlds' camera (``--camera``, ``--image-size`` square, RGB) with mujoco_warp's ray-traced batch renderer,
 and the images go, as torch tensors on the Warp device (`wp.to_torch`, no host copy), through a frozen
-ViT-S/16 (timm, random weights: the cost is the architecture's) under bf16 autocast. The env itself still
-renders nothing (camera None): this measures the GPU vision path that the env does not use yet.
+ViT-S/16 (timm, random weights: the cost is the architecture's) under bf16 autocast. The renderer is the
+env's own (`sim.warp_render.WarpBatchRenderer`); the env's observation path copies frames to the host for
+its numpy task code, this path does not.
 """
 
 from __future__ import annotations
@@ -59,35 +60,29 @@ def raw_warp_rate(env: VTDexEnv, steps: int, rng) -> float:
 
 
 class WarpVision:
-    """Batch renderer contexts (one per structure group) + a frozen ViT-S in bf16 on the Warp device."""
+    """The env's warp batch renderer (`sim.warp_render`, one context per structure group) + a frozen ViT-S in
+    bf16 on the Warp device; frames go to the encoder as torch tensors, never through host memory."""
 
     def __init__(self, env: VTDexEnv, camera: str, size: int, bf16: bool = True):
         import timm
         import torch
 
-        sim = env.sim
-        self.sim, self.wp, self.mjw, self.torch = sim, sim.wp, sim.mjw, torch
-        self.tdevice = "cuda" if sim.device.is_cuda else "cpu"
-        with self.wp.ScopedDevice(sim.device):
-            self.contexts = [sim.mjw.create_render_context(g.template, nworld=g.nworld, cam_res=(size, size),
-                                                           render_rgb=True, render_depth=False, cam_active=[camera])
-                             for g in sim.groups]
-            self.rgb = [self.wp.zeros((g.nworld, size, size), dtype=self.wp.vec3) for g in sim.groups]
+        from vtdexmanip.sim.warp_render import WarpBatchRenderer
+
+        self.torch = torch
+        self.tdevice = "cuda" if env.sim.device.is_cuda else "cpu"
+        self.renderer = WarpBatchRenderer(env.sim, camera, size)
         self.encoder = timm.create_model("vit_small_patch16_224", pretrained=False, num_classes=0,
                                          img_size=size).to(self.tdevice).eval()
         self.bf16 = bf16
 
     def features(self):
-        torch, wp, mjw = self.torch, self.wp, self.mjw
+        torch = self.torch
         feats = []
-        with wp.ScopedDevice(self.sim.device):
-            for g, rc, rgb in zip(self.sim.groups, self.contexts, self.rgb):
-                mjw.refit_bvh(g.m, g.d, rc)
-                mjw.render(g.m, g.d, rc)
-                mjw.get_rgb(rc, 0, rgb)
-                x = wp.to_torch(rgb).permute(0, 3, 1, 2)  # (n, 3, H, W) float, zero-copy
-                with torch.inference_mode(), torch.autocast(self.tdevice, dtype=torch.bfloat16, enabled=self.bf16):
-                    feats.append(self.encoder(x))
+        for frames in self.renderer.device_images(sync=False):  # the state WarpSim.step left on the device
+            x = frames.permute(0, 3, 1, 2).float().div_(255.0)  # (n, 3, H, W)
+            with torch.inference_mode(), torch.autocast(self.tdevice, dtype=torch.bfloat16, enabled=self.bf16):
+                feats.append(self.encoder(x))
         return feats
 
 

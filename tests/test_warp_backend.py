@@ -121,3 +121,49 @@ def test_warp_sim_interface():
     np.testing.assert_allclose(views[0].numpy(), sim.qpos, atol=1e-6)
     sim.reset([1])
     np.testing.assert_allclose(sim.qpos[1], models[1].qpos0)
+
+
+def test_renderer_option_is_checked():
+    from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
+    from vtdexmanip.tasks.registry import make_task
+
+    with pytest.raises(ValueError, match="renderer 'warp' draws the warp back end's device state"):
+        VTDexEnv(make_task("lever"), EnvConfig(num_envs=1, nthread=1, camera="ego", image_size=32, renderer="warp"))
+    with pytest.raises(ValueError, match="renderer must be auto, egl or warp"):
+        VTDexEnv(make_task("lever"), EnvConfig(num_envs=1, nthread=1, camera="ego", image_size=32, renderer="gl"))
+
+
+@pytest.mark.warp
+def test_warp_batch_renderer_draws_what_egl_draws():
+    """The warp back end renders with MuJoCo Warp's ray tracer: the same camera, size and content as EGL."""
+    pytest.importorskip("mujoco_warp")
+    from vtdexmanip.sim.warp_render import WarpBatchRenderer
+    from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
+    from vtdexmanip.tasks.registry import make_task
+
+    envs = {}
+    for backend in ("cpu", "warp"):
+        envs[backend] = VTDexEnv(make_task("bottle_cap"), EnvConfig(
+            num_envs=2, nthread=1, camera="ego", image_size=64, backend=backend, seed=0,
+            device="cpu" if backend == "warp" else None))
+        envs[backend].reset(seed=0)
+    warp = envs["warp"]
+    assert isinstance(warp.renderer, WarpBatchRenderer)
+    a, b = (envs[k].observations["image"].astype(float) for k in ("cpu", "warp"))
+    assert a.shape == b.shape == (2, 64, 64, 3)
+    diff, corr = np.abs(a - b).mean(), np.corrcoef(a.ravel(), b.ravel())[0, 1]
+    print(f"\nwarp vs EGL frames after reset: mean |diff| {diff:.2f} grey levels, correlation {corr:.3f}")
+    assert diff < 12 and corr > 0.9  # lighting differs (ray tracing vs OpenGL), the scene does not
+    before = b.copy()
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        warp.step(rng.uniform(-1, 1, (2, warp.num_actions)))
+    after = warp.observations["image"].astype(float)
+    assert np.abs(after - before).mean() > 0.5  # the fingers moved in the image
+    frames = warp.renderer.device_images()  # torch views on the Warp device (here its CPU)
+    for g, f in zip(warp.sim.groups, frames):
+        np.testing.assert_array_equal(f.numpy(), warp.renderer.render()[g.ids])
+    with pytest.raises(NotImplementedError, match="object_colors"):
+        warp.renderer.env_geom_rgba = (np.array([0]), np.zeros((2, 1, 4)))
+    with pytest.raises(NotImplementedError, match="backend cpu"):
+        warp.segmentation(0)

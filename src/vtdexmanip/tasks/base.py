@@ -60,6 +60,9 @@ class EnvConfig:
     """Physics back end: "cpu" (C MuJoCo, `mujoco.batch`) or "warp" (MuJoCo Warp); see `sim/backend.py`."""
     device: str | None = None
     """Device of the warp back end ("cpu", "cuda:0"; None: Warp's default); the cpu back end takes None / "cpu"."""
+    renderer: str = "auto"
+    """Camera images: "egl" (OpenGL, `sim.render.BatchRenderer`), "warp" (MuJoCo Warp's ray-traced batch
+    renderer on the warp back end's device, `sim.warp_render`), or "auto": warp on the warp back end, else egl."""
     warp_nconmax: int = 48
     """warp back end: contacts allocated per world (one buffer per structure group)."""
     warp_njmax: int | None = None
@@ -241,11 +244,25 @@ class VTDexEnv(VectorEnv):
         self.privileged_dim = int(task.privileged(self).shape[1])
 
         self.renderer = None
+        if cfg.renderer not in ("auto", "egl", "warp"):
+            raise ValueError(f"renderer must be auto, egl or warp, got {cfg.renderer!r}")
+        use_warp = cfg.renderer == "warp" or (cfg.renderer == "auto" and cfg.backend == "warp")
+        if use_warp and cfg.backend != "warp":
+            raise ValueError("renderer 'warp' draws the warp back end's device state: give backend='warp' "
+                             "(--backend warp) or renderer 'egl'")
+        if use_warp and cfg.render_workers:
+            raise ValueError("render workers are EGL processes; the warp renderer runs on the Warp device "
+                             "(leave --render-workers at 0)")
         if cfg.camera is not None and cfg.tactile.mask != "vis":
-            from ..sim.render import BatchRenderer
+            if use_warp:
+                from ..sim.warp_render import WarpBatchRenderer
 
-            self.renderer = BatchRenderer(self.object_models, self.object_index, cfg.camera, cfg.image_size,
-                                          workers=cfg.render_workers)
+                self.renderer = WarpBatchRenderer(self.sim, cfg.camera, cfg.image_size)
+            else:
+                from ..sim.render import BatchRenderer
+
+                self.renderer = BatchRenderer(self.object_models, self.object_index, cfg.camera, cfg.image_size,
+                                              workers=cfg.render_workers)
         obs_space = {
             "proprio": gym.spaces.Box(-PROPRIO_CLIP, PROPRIO_CLIP, (self.proprio_dim,), np.float32),
             "tactile": gym.spaces.Box(0.0, 1.0, (NUM_PADS,), np.float32),

@@ -272,7 +272,12 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
         raise ValueError(f"--feasibility-run {run_dir} is a {cfg.task!r} run; the card is for {card['task']!r}")
     res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed, stochastic=stochastic)
     preset = cfg.resolved_preset()
-    entry = {"run": os.path.abspath(run_dir), "method": cfg.method, "actor_privileged": cfg.actor_privileged,
+    from .rl.train import policy_groups
+    from .tasks.registry import get_task_class
+
+    sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,
+                                                     cfg.actor_privileged)  # hand-over's actor always does
+    entry = {"run": os.path.abspath(run_dir), "method": cfg.method, "actor_privileged": sees_privileged,
              "iteration": res["iteration"],
              "env_steps": int(res["iteration"] * preset.num_envs * preset.num_steps_per_env),
              "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET,
@@ -329,7 +334,7 @@ def card_markdown(card: dict, command: str) -> str:
                     f">= {100 * e['target']:.0f}%)")
 
         for e in card.get("feasibility_policies", {"mean": fp}).values():
-            kind = "privileged-state PPO" if e["actor_privileged"] else f"PPO `{e['method']}`"
+            kind = (f"privileged-state PPO `{e['method']}`" if e["actor_privileged"] else f"PPO `{e['method']}`")
             lines.append(f"| feasibility ({kind}, {e['env_steps'] / 1e6:.2f}M env steps, {e.get('actions', 'mean')} "
                          f"actions) | {_pcell(e, 'seen')} | {_pcell(e, 'unseen')} | | | |")
     lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",

@@ -8,9 +8,9 @@
   (``EnvConfig.action_ema``), which explores with slower, larger finger motions,
 * optionally ``feasibility``: an open-loop periodic finger motion found by a cross-entropy search
   on each object (a proof that the task can be solved in our physics), replayed from fresh resets,
-* optionally ``feasibility_policy``: a closed-loop controller, the deterministic actor of a trained run
-  (typically ``vtdex train --actor-privileged``: PPO given the task's privileged state), evaluated per
-  object from fresh noisy resets against the target of FEASIBILITY_TARGET on every object,
+* optionally ``feasibility_policy``: a closed-loop controller, the actor of a trained run (typically
+  ``vtdex train --actor-privileged``: PPO given the task's privileged state) with its mean action or
+  with sampled actions, evaluated per object from fresh noisy resets against FEASIBILITY_TARGET,
 
 and reports success per object and split, the mean per-episode maximum task progress, the mean
 per-step value of every reward term under the random policy, and the physics cost in env steps/s.
@@ -266,15 +266,14 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
     (``feasibility_policy`` is the better of the two by objects at target, then by success)."""
     from .rl.evaluate import evaluate
     from .rl.run_config import run_config_from_dir
+    from .rl.train import policy_groups
+    from .tasks.registry import get_task_class
 
     cfg = run_config_from_dir(run_dir)
     if cfg.task != card["task"]:
         raise ValueError(f"--feasibility-run {run_dir} is a {cfg.task!r} run; the card is for {card['task']!r}")
     res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed, stochastic=stochastic)
     preset = cfg.resolved_preset()
-    from .rl.train import policy_groups
-    from .tasks.registry import get_task_class
-
     sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,
                                                      cfg.actor_privileged)  # hand-over's actor always does
     entry = {"run": os.path.abspath(run_dir), "method": cfg.method, "actor_privileged": sees_privileged,

@@ -115,6 +115,9 @@ def cmd_train(args) -> int:
         raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
     if args.checkpoint_minutes is not None and args.checkpoint_minutes < 0:
         raise ValueError(f"--checkpoint-minutes must be >= 0 (0: only every save_interval), got {args.checkpoint_minutes}")
+    if args.resume and args.task_set:
+        raise ValueError(f"--task-set cannot change a resumed run: {args.resume} keeps the task overrides of its "
+                         "config.json ('task_set'); start a new run to change them")
     if args.resume and (args.dr or args.dr_set):
         raise ValueError(f"--dr / --dr-set cannot change a resumed run: {args.resume} keeps the domain randomization "
                          "of its config.json ('dr'); start a new run to change it")
@@ -124,7 +127,7 @@ def cmd_train(args) -> int:
     cfg = RunConfig(**ident, num_envs=args.num_envs,
                     iterations=args.iterations, nthread=args.threads, tactile=_tactile_config(args), out=args.out,
                     max_minutes=args.max_minutes, privileged=not args.no_privileged,
-                    actor_privileged=args.actor_privileged,
+                    actor_privileged=args.actor_privileged, task_set=_task_set(args),
                     objects=_train_objects(args), camera=args.camera,
                     image_size=args.image_size, render_workers=args.render_workers,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
@@ -149,6 +152,21 @@ def cmd_train(args) -> int:
               f"continue with `vtdex train --resume {trainer.run_dir}`", file=sys.stderr)
         return 128 + int(getattr(signal, trainer.interrupted))
     return 0
+
+
+def _task_set(args) -> dict:
+    """--task-set KEY=VALUE ... as a dict, checked against the task's config fields before anything runs."""
+    from .tasks.registry import task_config_with
+
+    values = {}
+    for item in args.task_set or []:
+        if "=" not in item:
+            raise ValueError(f"--task-set expects KEY=VALUE (e.g. spin_clip=2), got {item!r}")
+        key, value = (x.strip() for x in item.split("=", 1))
+        values[key] = value
+    if values:
+        task_config_with(args.task or TRAIN_DEFAULTS["task"], values)  # names the task's fields on a typo
+    return values
 
 
 def _dr_dict(args) -> dict | None:
@@ -415,6 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actor-privileged", action="store_true",
                    help="the actor also sees the task's privileged state (a feasibility controller or a "
                         "distillation teacher; not a benchmark method)")
+    p.add_argument("--task-set", action="append", default=None, metavar="KEY=VALUE",
+                   help="change a field of the task's config for a calibration study, e.g. spin_clip=2 "
+                        "(stored in the run; such a run is not the benchmark's task); repeatable")
     p.add_argument("--camera", default="ego", choices=["ego", "arm", "third"])
     p.add_argument("--image-size", type=int, default=None, help="render size (default 224 paper, 112 quick)")
     p.add_argument("--render-workers", type=int, default=0, help="rendering processes (0 = in this process)")

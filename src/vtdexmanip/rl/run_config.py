@@ -106,6 +106,10 @@ class RunConfig:
     """Physics back end: cpu (C MuJoCo) or warp (MuJoCo Warp); see EnvConfig.backend."""
     device: str | None = None
     """Warp device of the warp back end (cpu, cuda:0; None: Warp's default)."""
+    task_set: dict = field(default_factory=dict)
+    """Overrides of the task's config fields (`vtdex train --task-set KEY=VALUE`, e.g. spin_clip=2): for
+    calibration studies; a run with any is not the benchmark's task. Stored in config.json; eval, view,
+    export and distillation build the same task."""
     dr: dict | None = None
     """Domain randomization of the training env (`vtdex train --dr`): a `sim2real.randomization.DRConfig`
     as a dict; None = off. Evaluation runs without it."""

@@ -62,10 +62,11 @@ def _json_default(o):
 def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthread: int = 0,
              tactile: TactileConfig | dict | None = None, objects=None, camera: str | None = None,
              image_size: int = 224, render_workers: int = 0, action_ema: float = 1.0, backend: str = "cpu",
-             device: str | None = None, dr: dict | None = None) -> VTDexEnv:
+             device: str | None = None, dr: dict | None = None, task_set: dict | None = None) -> VTDexEnv:
     """A task's env; `tactile` is a `TactileConfig` (a dict of its fields is accepted too); `dr`: a
-    `sim2real.randomization.DRConfig` dict for a domain-randomized env."""
-    task = make_task(task_name)
+    `sim2real.randomization.DRConfig` dict for a domain-randomized env; `task_set`: overrides of the
+    task's config fields (`tasks.registry.task_config_with`)."""
+    task = make_task(task_name, overrides=task_set)
     cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread,
                     tactile=TactileConfig.from_dict(tactile), objects=tuple(objects) if objects else None,
                     camera=camera, image_size=image_size, render_workers=render_workers, action_ema=action_ema,
@@ -93,7 +94,8 @@ def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "s
                    config.tactile if tactile is None else tactile, objects,
                    camera=config.camera if method.needs_images else None, image_size=size,
                    render_workers=config.render_workers, action_ema=config.action_ema,
-                   backend=config.backend, device=config.device, dr=config.dr if dr else None)
+                   backend=config.backend, device=config.device, dr=config.dr if dr else None,
+                   task_set=config.task_set)
     if pipeline is None:
         pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
     groups = policy_groups(config.method, type(env.task), config.privileged, config.actor_privileged)

@@ -91,7 +91,8 @@ def student_run_config(teacher_cfg: RunConfig, method: str, *, task: str | None 
                        out: str | None = None, dr: bool | None = None, object_colors: bool = True, nthread: int = 1,
                        torch_threads: int = 0, weights: dict | None = None, random_weights: bool = False,
                        bf16: bool = False) -> RunConfig:
-    """The student's RunConfig from the teacher's: same task, tactile options, objects, action smoothing."""
+    """The student's RunConfig from the teacher's: same task (and task overrides), tactile options, objects,
+    action smoothing."""
     if task is not None and task != teacher_cfg.task:
         raise ValueError(f"the teacher {teacher_cfg.out} was trained on task {teacher_cfg.task!r}, not {task!r}: "
                          f"distil a {task} student from a {task} teacher (or leave --task out)")
@@ -118,7 +119,7 @@ def student_run_config(teacher_cfg: RunConfig, method: str, *, task: str | None 
                      objects=teacher_cfg.objects, object_files=dict(teacher_cfg.object_files),
                      camera=camera or teacher_cfg.camera, image_size=image_size, render_workers=0,
                      weights=dict(weights or {}), random_weights=random_weights, bf16=bf16, asymmetric=False,
-                     action_ema=teacher_cfg.action_ema, dr=drd)
+                     action_ema=teacher_cfg.action_ema, dr=drd, task_set=dict(teacher_cfg.task_set))
 
 
 class Distiller:
@@ -131,7 +132,7 @@ class Distiller:
         self.preset = preset
         self.env = make_env(run.task, preset.num_envs, run.seed, "seen", run.nthread, run.tactile, run.objects,
                             camera=run.camera, image_size=run.resolved_image_size(), render_workers=0,
-                            action_ema=run.action_ema, dr=run.dr)
+                            action_ema=run.action_ema, dr=run.dr, task_set=run.task_set)
         inner = FeaturePipeline(get_method(run.method), run.resolved_image_size(), run.weights, run.random_weights,
                                 run.bf16)
         self.augment = ImageAugment(AugmentConfig.from_dict(dcfg.augment), seed=run.seed) \

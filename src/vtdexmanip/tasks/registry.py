@@ -49,8 +49,48 @@ def get_task_class(name: str) -> type[Task]:
     return tasks[name]
 
 
-def make_task(name: str, config=None) -> Task:
+def make_task(name: str, config=None, overrides: dict | None = None) -> Task:
+    """The task `name`; `overrides` (``{field: value}``, values may be strings from the command line)
+    replace fields of its default config (`task_config_with`)."""
+    if overrides:
+        if config is not None:
+            raise ValueError("give a task config or overrides of the default one, not both")
+        config = task_config_with(name, overrides)
     return get_task_class(name)(config)
+
+
+def task_config_with(name: str, overrides: dict):
+    """The default config of task `name` with `overrides` applied; each value is converted to the type of
+    the field's default (``"2"`` -> 2.0 for a float field). Unknown fields and unconvertible values are a
+    ValueError naming the task's fields."""
+    import dataclasses
+
+    base = get_task_class(name).default_config()
+    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(base)}
+    values = {}
+    for key, value in overrides.items():
+        if key not in fields:
+            import difflib
+
+            close = difflib.get_close_matches(key, list(fields), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"task {name!r} has no config field {key!r}{hint}; its fields: {', '.join(fields)}")
+        default = fields[key]
+        try:
+            if isinstance(default, bool):
+                if isinstance(value, str) and value.lower() not in ("true", "false"):
+                    raise ValueError
+                values[key] = value if isinstance(value, bool) else value.lower() == "true"
+            elif isinstance(default, (int, float)):
+                values[key] = type(default)(float(value)) if isinstance(default, float) else int(value)
+            elif isinstance(default, str):
+                values[key] = str(value)
+            else:
+                raise TypeError
+        except (TypeError, ValueError):
+            raise ValueError(f"task {name!r}: {key}={value!r} is not a {type(default).__name__} "
+                             f"(default {default!r})") from None
+    return dataclasses.replace(base, **values)
 
 
 def task_table() -> list[dict]:

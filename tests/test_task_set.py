@@ -1,0 +1,47 @@
+"""`vtdex train --task-set KEY=VALUE`: task config overrides for calibration studies, stored in the run and
+rebuilt by everything that loads it."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+import vtdexmanip.rl.train as tr
+from vtdexmanip.cli import main
+from vtdexmanip.rl.run_config import run_config_from_dir
+from vtdexmanip.rl.train import RunConfig, build_run_env
+from vtdexmanip.tasks.registry import make_task, task_config_with
+
+
+def test_overrides_are_typed_like_the_defaults_and_typos_name_the_fields():
+    cfg = task_config_with("table_reorient", {"spin_clip": "2", "episode_length": "300"})
+    assert cfg.spin_clip == 2.0 and isinstance(cfg.spin_clip, float) and cfg.episode_length == 300
+    assert make_task("bottle_cap", overrides={"touch_gate": "false"}).config.touch_gate is False
+    with pytest.raises(ValueError, match="no config field 'spin_clp' \\(did you mean 'spin_clip'\\?\\)"):
+        task_config_with("table_reorient", {"spin_clp": 2})
+    with pytest.raises(ValueError, match="spin_clip='fast' is not a float"):
+        task_config_with("table_reorient", {"spin_clip": "fast"})
+
+
+def test_a_run_keeps_its_overrides_and_eval_rebuilds_them(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(tr.PRESETS, "quick", dataclasses.replace(tr.PRESETS["quick"], num_steps_per_env=4,
+                                                                 hidden_dims=(16,), save_interval=50))
+    run = tmp_path / "run"
+    assert main(["train", "--task", "table_reorient", "--num-envs", "2", "--iterations", "1", "--threads", "1",
+                 "--task-set", "spin_clip=2", "--out", str(run), "--quiet"]) == 0
+    data = json.loads((run / "config.json").read_text())
+    assert data["run"]["task_set"] == {"spin_clip": "2"} and data["task_config"]["spin_clip"] == 2.0
+    env, _, _ = build_run_env(run_config_from_dir(str(run)), 1, 0)
+    assert env.task.config.spin_clip == 2.0
+    env.close()
+    default, _, _ = build_run_env(RunConfig(task="table_reorient"), 1, 0)
+    assert default.task.config.spin_clip == 10.0
+    default.close()
+    assert main(["train", "--resume", str(run), "--task-set", "spin_clip=3"]) == 2
+    assert "--task-set cannot change a resumed run" in capsys.readouterr().err
+    assert main(["train", "--task", "lever", "--task-set", "spin_clip=2", "--out", str(tmp_path / "x")]) == 2
+    assert "task 'lever' has no config field 'spin_clip'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+

@@ -44,4 +44,8 @@ def test_a_run_keeps_its_overrides_and_eval_rebuilds_them(tmp_path, monkeypatch,
     assert main(["train", "--task", "lever", "--task-set", "spin_clip=2", "--out", str(tmp_path / "x")]) == 2
     assert "task 'lever' has no config field 'spin_clip'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+    from vtdexmanip.calibrate import add_feasibility_policy  # a changed task proves nothing about the card's
+
+    with pytest.raises(ValueError, match="trained on a changed task"):
+        add_feasibility_policy({"task": "table_reorient"}, str(run))
 

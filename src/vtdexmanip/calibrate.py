@@ -272,6 +272,9 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
     cfg = run_config_from_dir(run_dir)
     if cfg.task != card["task"]:
         raise ValueError(f"--feasibility-run {run_dir} is a {cfg.task!r} run; the card is for {card['task']!r}")
+    if cfg.task_set:
+        raise ValueError(f"--feasibility-run {run_dir} was trained on a changed task (task_set {cfg.task_set}); a "
+                         "feasibility controller must solve the task as the card measures it")
     res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed, stochastic=stochastic)
     preset = cfg.resolved_preset()
     sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,

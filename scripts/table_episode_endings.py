@@ -1,0 +1,65 @@
+"""How a Table Reorientation policy's episodes end: success, length, the object's last xy offset and tilt,
+its closest approach to the goal orientation and its peak spin (docs/calibration/README.md).
+
+    python scripts/table_episode_endings.py RUN_DIR [--stochastic] [--episodes 64]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+import vtdexmanip  # noqa: F401  (sets MUJOCO_GL)
+from vtdexmanip.rl.checkpointing import load_policy
+from vtdexmanip.rl.run_config import run_config_from_dir
+from vtdexmanip.rl.train import build_run_env
+from vtdexmanip.sim.quat import tilt_cos
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run")
+    ap.add_argument("--stochastic", action="store_true")
+    ap.add_argument("--episodes", type=int, default=64)
+    ap.add_argument("--num-envs", type=int, default=32)
+    ap.add_argument("--seed", type=int, default=5)
+    args = ap.parse_args()
+    cfg = run_config_from_dir(args.run)
+    if cfg.task != "table_reorient":
+        raise SystemExit(f"{args.run} is a {cfg.task!r} run; this script reads table_reorient runs")
+    env, vec, _ = build_run_env(cfg, args.num_envs, args.seed, "seen", dr=False)
+    policy = load_policy(args.run, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)
+    task, n = env.task, env.num_envs
+    obs = vec.get_observations()
+    min_rot, peak_spin = np.full(n, np.inf), np.zeros(n)
+    d_xy, tilt = np.zeros(n), np.zeros(n)
+    ends = []
+    while len(ends) < args.episodes:
+        with torch.inference_mode():
+            actions = policy(obs, stochastic=args.stochastic)
+        # the state before the step: the last one an ending episode shows (its env is reset in the step)
+        min_rot = np.minimum(min_rot, task.rotation_error(env))
+        peak_spin = np.maximum(peak_spin, np.abs(task.object_angvel(env)[:, 2]))
+        d_xy = np.linalg.norm((task.object_pos(env) - task.goal_pos)[:, :2], axis=1)
+        tilt = np.degrees(np.arccos(np.clip(tilt_cos(task.object_quat(env)), -1.0, 1.0)))
+        obs, *_ = vec.step(actions)
+        ep = env.last_episode
+        if ep is None:
+            continue
+        for i, ok, length in zip(ep["ids"], ep["success"], ep["length"]):
+            ends.append((bool(ok), int(length), d_xy[i], tilt[i], min_rot[i], peak_spin[i]))
+            min_rot[i], peak_spin[i] = np.inf, 0.0
+    ok, length, dxy, tl, rot, spin = (np.array(c) for c in zip(*ends[:args.episodes]))
+    print(f"{len(ok)} episodes ({'sampled' if args.stochastic else 'mean'} actions): success {100 * ok.mean():.1f} %")
+    print(f"length median {np.median(length):.0f} steps; last xy offset median {100 * np.median(dxy):.1f} cm, "
+          f"{100 * np.mean(dxy > 0.035):.0f} % beyond 3.5 cm (the fall distance is 5 cm); last tilt median "
+          f"{np.median(tl):.1f} deg, {100 * np.mean(tl > 30):.0f} % beyond 30 deg")
+    print(f"closest approach to the goal orientation: median {np.median(rot):.2f} rad; peak |omega_z| median "
+          f"{np.median(spin):.1f} rad/s")
+    env.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -23,6 +23,16 @@ from vtdexmanip.sim2real.randomization import DRConfig
 DOCS = os.path.join(os.path.dirname(__file__), "..", "docs")
 
 
+def save_png(fig, out: str) -> None:
+    """Write a matplotlib figure atomically as PNG and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
 def augment_figure(out: str, size: int = 112, rows: int = 3, cols: int = 5, seed: int = 0) -> str:
     import matplotlib
 
@@ -48,10 +58,7 @@ def augment_figure(out: str, size: int = 112, rows: int = 3, cols: int = 5, seed
         axes[r, 0].set_ylabel(env.objects[env.object_index[r]].name, fontsize=7)
     fig.suptitle(f"BottleCap ego camera, {size} px: random object colours per episode (rows); perspective <= 30 px "
                  "@224, contrast +-20, lightness +-30, pixel noise +-5 (columns)", fontsize=7)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_png(fig, out)
     env.close()
     return out
 
@@ -89,10 +96,7 @@ def parity_figure(run_dir: str, out: str, steps: int = 50, num_envs: int = 8) ->
     a1.set_title(f"max {res['max_abs_diff']:.1e}, mean {res['mean_abs_diff']:.1e}", fontsize=9)
     fig.suptitle(f"ONNX export parity: {os.path.relpath(run_dir)} ({steps} steps x {num_envs} envs, "
                  "the run's own rollout)", fontsize=9)
-    fig.tight_layout()
-    with atomic_path(out) as tmp_png:
-        fig.savefig(tmp_png, dpi=110, format="png")
-    plt.close(fig)
+    save_png(fig, out)
     summary = {k: res[k] for k in ("kind", "steps", "num_envs", "max_abs_diff", "mean_abs_diff")}
     summary["run"] = os.path.relpath(run_dir)
     summary["observations"] = int(want.shape[0])

@@ -24,3 +24,13 @@ def install_stop_handlers(handler) -> dict | None:
 def restore_handlers(previous: dict | None) -> None:
     for sig, handler in (previous or {}).items():
         signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+
+def announce_stop(command: str, signum: int, iteration: int, extra: str = "") -> str:
+    """Print (to stderr) and return the name of the signal that asked `command` to stop after `iteration`."""
+    import sys
+
+    name = signal.Signals(signum).name
+    print(f"{command}: {name}: finishing iteration {iteration + 1}, then saving a checkpoint and stopping{extra}",
+          file=sys.stderr, flush=True)
+    return name

@@ -40,7 +40,7 @@ from .checkpointing import (RunPolicy, load_checkpoint, load_policy, load_policy
                             policy_only_checkpoint, prepare_torch)
 from .run_config import (PAPER_SIXTEEN_MINIBATCHES, PAPER_TASK_OVERRIDES, PRESETS, PPOPreset,  # noqa: F401
                          RunConfig, run_config_from_dict, run_config_from_dir)
-from .signals import install_stop_handlers, restore_handlers
+from .signals import announce_stop, install_stop_handlers, restore_handlers
 from .train_log import (LOG_EVERY, LOG_SECONDS, PlainLog, describe_row, progress_bar, tb_name,  # noqa: F401
                         write_history_row)
 
@@ -397,11 +397,9 @@ class Trainer:
         restore_handlers(previous)
 
     def _on_signal(self, signum, _frame) -> None:
-        name = signal.Signals(signum).name
         if self._stop is None:
-            self._stop = name
-            print(f"vtdex train: {name}: finishing iteration {self.iteration + 1}, then saving a checkpoint and "
-                  "stopping (Ctrl-C again stops during collection at once)", file=sys.stderr, flush=True)
+            self._stop = announce_stop("vtdex train", signum, self.iteration,
+                                       " (Ctrl-C again stops during collection at once)")
         elif signum == signal.SIGINT and self._phase == "collect":
             raise KeyboardInterrupt
 

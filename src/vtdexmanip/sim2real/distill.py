@@ -24,7 +24,6 @@ import hashlib
 import io
 import json
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -35,7 +34,7 @@ import torch
 from ..models.encoders import FeaturePipeline
 from ..models.methods import get_method
 from ..rl.adapter import RslRlVecEnv
-from ..rl.signals import install_stop_handlers, restore_handlers
+from ..rl.signals import announce_stop, install_stop_handlers, restore_handlers
 from ..rl.train import (RunConfig, _claim_run_dir, atomic_write_json, load_checkpoint, make_env,
                         policy_groups, rsl_train_cfg, run_config_from_dir, start_run, write_history_row)
 from ..atomic import atomic_torch_save, atomic_write_bytes
@@ -295,11 +294,8 @@ class Distiller:
         return rows
 
     def _on_signal(self, signum, _frame) -> None:
-        name = signal.Signals(signum).name
         if self._stop is None:
-            self._stop = name
-            print(f"vtdex distill: {name}: finishing iteration {self.iteration + 1}, then saving a checkpoint and "
-                  "stopping", file=sys.stderr, flush=True)
+            self._stop = announce_stop("vtdex distill", signum, self.iteration)
 
 
 def distill(teacher: str | None, method: str | None, *, out: str | None = None, resume: str | None = None,

@@ -371,6 +371,17 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_publish(args) -> int:
+    from .rl.publish import publish_run
+
+    m = publish_run(args.run_dir, args.out, checkpoint=args.checkpoint, resumable=args.resumable,
+                    overwrite=args.overwrite)
+    size = sum(f["bytes"] for f in m["files"].values())
+    print(f"published {m['task']} / {m['method']} at iteration {m['iteration']} to {args.out} "
+          f"({len(m['files'])} files, {size / 1e6:.2f} MB, {'resumable' if m['resumable'] else 'policy only'})")
+    return 0
+
+
 def cmd_rehearse(args) -> int:
     from .sim2real.deploy import LoopConfig, SimSourceConfig, rehearse
 
@@ -546,6 +557,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="default RUN_DIR/export/policy.onnx (or .pt)")
     p.add_argument("--checkpoint", default=None, metavar="PATH", help="default RUN_DIR/checkpoints/latest.pt")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("publish", help="copy a run's config, history, evaluations and last checkpoint to a small folder")
+    p.add_argument("run_dir")
+    p.add_argument("--out", required=True, help="the folder to write (e.g. docs/results/feasibility/TASK)")
+    p.add_argument("--checkpoint", default=None, metavar="PATH", help="default RUN_DIR/checkpoints/latest.pt")
+    p.add_argument("--resumable", action="store_true",
+                   help="keep the full checkpoint (optimizer and simulation state) so `vtdex train --resume` continues it")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
+    p.set_defaults(func=cmd_publish)
 
     p = sub.add_parser("rehearse", help="run the deployment loop on an exported policy against the simulator")
     p.add_argument("policy", metavar="POLICY_FILE", help="an exported .onnx or .pt file (`vtdex export`)")

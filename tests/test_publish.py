@@ -1,0 +1,60 @@
+"""`vtdex publish`: a run copied to a small folder evaluates like the run; a resumable one continues it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+import vtdexmanip.rl.train as tr
+from vtdexmanip.cli import main
+from vtdexmanip.rl.checkpointing import load_checkpoint
+from vtdexmanip.rl.evaluate import evaluate
+from vtdexmanip.rl.publish import publish_run
+from vtdexmanip.rl.train import RunConfig, train
+
+
+@pytest.fixture
+def run(tmp_path, monkeypatch) -> Path:
+    monkeypatch.setitem(tr.PRESETS, "quick", tr.dataclasses.replace(tr.PRESETS["quick"], num_steps_per_env=4,
+                                                                     hidden_dims=(16,), save_interval=50))
+    out = tmp_path / "run"
+    train(RunConfig(method="base", num_envs=2, iterations=2, nthread=1, out=str(out)), quiet=True)
+    return out
+
+
+def test_policy_only_publish_evaluates_like_the_run(tmp_path, run, capsys):
+    pub = tmp_path / "pub"
+    assert main(["publish", str(run), "--out", str(pub)]) == 0
+    assert "at iteration 2" in capsys.readouterr().out
+    manifest = json.loads((pub / "published.json").read_text())
+    assert manifest["iteration"] == 2 and not manifest["resumable"]
+    assert set(manifest["files"]) == {"config.json", "history.jsonl", "checkpoints/latest.pt"}
+    state = load_checkpoint(str(pub))
+    assert state["policy_only"] and "optimizer_state_dict" not in state["alg"]
+    full = load_checkpoint(str(run))
+    for k, v in full["alg"]["actor_state_dict"].items():
+        assert torch.equal(state["alg"]["actor_state_dict"][k], v), k
+    a = evaluate(str(run), "seen", episodes=1, num_envs=2, seed=3)
+    b = evaluate(str(pub), "seen", episodes=1, num_envs=2, seed=3)
+    assert a["splits"]["seen"]["objects"] == b["splits"]["seen"]["objects"]  # same actions, same episodes
+    # an existing folder is kept unless asked; a policy-only folder cannot be published as resumable
+    assert main(["publish", str(run), "--out", str(pub)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="policy-only checkpoint"):
+        publish_run(str(pub), str(tmp_path / "again"), resumable=True)
+    with pytest.raises(ValueError, match="inside the run"):
+        publish_run(str(run), str(run / "pub"))
+    with pytest.raises(FileNotFoundError, match="no config.json"):
+        publish_run(str(tmp_path / "nothing"), str(tmp_path / "x"))
+
+
+def test_resumable_publish_continues_the_run(tmp_path, run):
+    pub = tmp_path / "pub"
+    publish_run(str(run), str(pub), resumable=True)
+    train(RunConfig(method="base", num_envs=2, iterations=3, nthread=1), resume=str(pub), quiet=True)
+    rows = [json.loads(line) for line in (pub / "history.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    assert load_checkpoint(str(pub))["iteration"] == 3

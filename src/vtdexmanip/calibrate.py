@@ -258,6 +258,14 @@ def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool =
     return card
 
 
+def _run_path(run_dir: str) -> str:
+    """`run_dir` relative to the working directory when it lies inside it (a controller published in the
+    repository, `vtdex publish`, stays valid in any clone), else absolute."""
+    path = os.path.abspath(run_dir)
+    rel = os.path.relpath(path)
+    return path if rel == os.pardir or rel.startswith(os.pardir + os.sep) else rel
+
+
 def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: int = 12345,
                            num_envs: int | None = None, log=print, stochastic: bool = False) -> dict:
     """Evaluate the run in `run_dir` per object on both splits (mean action, or with `stochastic` actions
@@ -279,7 +287,7 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
     preset = cfg.resolved_preset()
     sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,
                                                      cfg.actor_privileged)  # hand-over's actor always does
-    entry = {"run": os.path.abspath(run_dir), "method": cfg.method, "actor_privileged": sees_privileged,
+    entry = {"run": _run_path(run_dir), "method": cfg.method, "actor_privileged": sees_privileged,
              "iteration": res["iteration"],
              "env_steps": int(res["iteration"] * preset.num_envs * preset.num_steps_per_env),
              "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET,

@@ -92,7 +92,8 @@ def make_policy(kind: str, num_envs: int, num_actions: int, seed: int):
     raise ValueError(f"unknown calibration policy {kind!r}; choose one of {', '.join(POLICIES)}")
 
 
-# -- feasibility: an open-loop periodic motion found by a cross-entropy search ----------------------------
+# -- feasibility: an open-loop motion found by a cross-entropy search --------------------------------------
+MOTION_FAMILIES = ("periodic", "keyframe")
 @dataclass
 class Motion:
     """a_t = clip(offset + amplitude * sin(2 pi t / period + phase), -1, 1), per action dimension."""
@@ -104,6 +105,51 @@ class Motion:
 
     def actions(self, t: int) -> np.ndarray:
         return periodic_actions(self.offset, self.amplitude, self.phase, t, self.period)
+
+
+@dataclass
+class KeyframeMotion:
+    """A one-shot open-loop motion: actions interpolated linearly between `keys` (K, A), the k-th reached
+    at step k * (horizon - 1) / (K - 1) and the last one held after `horizon` steps. A throw, a flick or
+    a push-and-stop is not periodic; this family finds them where the periodic one cannot."""
+
+    keys: np.ndarray
+    horizon: int
+
+    def actions(self, t) -> np.ndarray:
+        """(A,) actions at step `t`, or (N, A) for an array of N steps (any shape, e.g. (N, 1))."""
+        steps = np.ravel(np.asarray(t))
+        out = keyframe_actions(np.broadcast_to(self.keys, (len(steps),) + self.keys.shape), steps, self.horizon)
+        return out[0] if np.ndim(t) == 0 else out
+
+    def to_dict(self) -> dict:
+        return {"family": "keyframe", "keys": self.keys.tolist(), "horizon_steps": int(self.horizon)}
+
+
+def keyframe_actions(keys: np.ndarray, t, horizon: int) -> np.ndarray:
+    """keys (P, K, A), t a step (or one step per candidate, shape (P,)): (P, A) float32 actions."""
+    k = keys.shape[1]
+    u = np.clip(np.asarray(t, dtype=np.float64), 0, horizon - 1) * (k - 1) / max(horizon - 1, 1)
+    lo = np.minimum(np.floor(u).astype(int), k - 1)
+    hi = np.minimum(lo + 1, k - 1)
+    w = np.broadcast_to(u - lo, (keys.shape[0],))[:, None]
+    idx = np.arange(keys.shape[0])
+    lo, hi = np.broadcast_to(lo, (keys.shape[0],)), np.broadcast_to(hi, (keys.shape[0],))
+    return np.clip((1.0 - w) * keys[idx, lo] + w * keys[idx, hi], -1, 1).astype(np.float32)
+
+
+def motion_from_dict(d: dict):
+    """A card's stored motion (`Motion` or `KeyframeMotion`)."""
+    if d.get("family") == "keyframe":
+        return KeyframeMotion(np.array(d["keys"], dtype=float), int(d["horizon_steps"]))
+    return Motion(np.array(d["offset"]), np.array(d["amplitude"]), np.array(d["phase"]), d["period_steps"])
+
+
+def motion_to_dict(m) -> dict:
+    if isinstance(m, KeyframeMotion):
+        return m.to_dict()
+    return {"offset": m.offset.tolist(), "amplitude": m.amplitude.tolist(), "phase": m.phase.tolist(),
+            "period_steps": m.period}
 
 
 def periodic_actions(offset, amplitude, phase, t, period: float) -> np.ndarray:
@@ -118,31 +164,49 @@ def _batch_actions(params: np.ndarray, t: int, period: float) -> np.ndarray:
 
 def search_motion(task: str, obj: str, population: int = 32, generations: int = 8, elite: int = 6,
                   period_steps: float = 20.0, seed: int = 0, horizon: int | None = None,
-                  nthread: int = 0, resets: int = 4, log=None) -> tuple[Motion, float]:
-    """Cross-entropy search over periodic open-loop motions on one object.
+                  nthread: int = 0, resets: int = 4, log=None, family: str = "periodic",
+                  keyframes: int = 6) -> tuple[Motion | KeyframeMotion, float]:
+    """Cross-entropy search over open-loop motions on one object: periodic ones (`Motion`, per joint
+    offset, amplitude and phase) or, with ``family="keyframe"``, one-shot ones (`KeyframeMotion`,
+    `keyframes` action vectors spread over the horizon).
 
     Fitness = the mean over `resets` noisy resets of the episode's maximum progress, so that the
     motion found does not depend on one lucky start (one reset per candidate finds motions that
     succeed from about one start in eight). Returns the best motion and its fitness.
     """
+    if family not in MOTION_FAMILIES:
+        raise ValueError(f"motion family must be one of {MOTION_FAMILIES}, got {family!r}")
+    if family == "keyframe" and keyframes < 2:
+        raise ValueError(f"a keyframe motion needs at least 2 keyframes, got {keyframes}")
     env = _env(task, "seen", population * resets, seed, objects=(obj,), nthread=nthread)
     a_dim = env.num_actions
     horizon = horizon or env.episode_length
     rng = np.random.default_rng(seed)
-    mean = np.zeros((3, a_dim))
-    mean[1] = 0.5
-    std = np.stack([np.full(a_dim, 0.5), np.full(a_dim, 0.3), np.full(a_dim, np.pi)])
+    if family == "periodic":
+        mean = np.zeros((3, a_dim))
+        mean[1] = 0.5
+        std = np.stack([np.full(a_dim, 0.5), np.full(a_dim, 0.3), np.full(a_dim, np.pi)])
+        floor = np.array([0.05, 0.03, 0.1])[:, None]
+    else:
+        mean = np.zeros((keyframes, a_dim))
+        std = np.full((keyframes, a_dim), 0.6)
+        floor = np.full((keyframes, 1), 0.05)
     best, best_fit = None, -np.inf
     for g in range(generations):
-        params = mean + std * rng.standard_normal((population, 3, a_dim))
-        params[:, 1] = np.abs(params[:, 1])
+        params = mean + std * rng.standard_normal((population,) + mean.shape)
+        if family == "periodic":
+            params[:, 1] = np.abs(params[:, 1])
+        else:
+            params = np.clip(params, -1.0, 1.0)
         env.reset(seed=seed + g)
         n = population * resets
         fit = np.full(n, -np.inf)
         done_any = np.zeros(n, bool)
         tiled = np.repeat(params, resets, axis=0)
         for t in range(horizon):
-            _, _, term, trunc, info = env.step(_batch_actions(tiled, t, period_steps))
+            acts = _batch_actions(tiled, t, period_steps) if family == "periodic" else \
+                keyframe_actions(tiled, t, horizon)
+            _, _, term, trunc, info = env.step(acts)
             fit = np.where(done_any, fit, np.maximum(fit, env.episode_progress_max))
             ep = info.get("episode")
             if ep is not None:  # keep the finished episode's maximum, then ignore the fresh one
@@ -152,17 +216,19 @@ def search_motion(task: str, obj: str, population: int = 32, generations: int = 
         fit = fit.reshape(population, resets).mean(axis=1)
         order = np.argsort(-fit)
         el = params[order[:elite]]
-        mean, std = el.mean(axis=0), el.std(axis=0) + np.array([0.05, 0.03, 0.1])[:, None]
+        mean, std = el.mean(axis=0), el.std(axis=0) + floor
         if fit[order[0]] > best_fit:
             best_fit, best = float(fit[order[0]]), params[order[0]].copy()
         if log:
             log(f"  {obj}: generation {g + 1}/{generations}: best {fit[order[0]]:.2f}, elite mean "
                 f"{fit[order[:elite]].mean():.2f}")
     env.close()
+    if family == "keyframe":
+        return KeyframeMotion(best, horizon), best_fit
     return Motion(best[0], best[1], best[2], period_steps), best_fit
 
 
-def replay_motion(task: str, split: str, obj: str, motion: Motion, episodes: int, seed: int,
+def replay_motion(task: str, split: str, obj: str, motion: "Motion | KeyframeMotion", episodes: int, seed: int,
                   nthread: int = 0) -> RolloutResult:
     """Replay `motion` in `episodes` envs from fresh noisy resets; the first episode of every env counts."""
     env = _env(task, split, episodes, seed, objects=(obj,), nthread=nthread)
@@ -174,7 +240,7 @@ def replay_motion(task: str, split: str, obj: str, motion: Motion, episodes: int
     t0 = time.perf_counter()
     while not done.all():
         t = env.progress_buf.copy()  # every env's motion clock starts at its own reset
-        *_, info = env.step(periodic_actions(motion.offset, motion.amplitude, motion.phase, t[:, None], motion.period))
+        *_, info = env.step(motion.actions(t[:, None]))
         steps += episodes
         ep = info.get("episode")
         if ep is not None:
@@ -192,7 +258,8 @@ def replay_motion(task: str, split: str, obj: str, motion: Motion, episodes: int
 def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool = False,
               feasibility_episodes: int = 10, generations: int = 8, population: int = 24,
               nthread: int = 0, log=print, resets: int = 4, horizon: int | None = None,
-              objects: tuple[str, ...] | None = None, card: dict | None = None) -> dict:
+              objects: tuple[str, ...] | None = None, card: dict | None = None, motion_family: str = "periodic",
+              keyframes: int = 6) -> dict:
     """Build a calibration card. With `card` (an existing card of the same task) the chance policies are
     not rolled out again: only the feasibility search runs, on `objects` (default all), and its
     per-object results are merged into that card."""
@@ -235,22 +302,35 @@ def calibrate(task: str, episodes: int = 100, seed: int = 0, feasibility: bool =
                 f"max progress {np.mean(res.progress_max):.3f}  ({res.env_steps_per_s:,.0f} env steps/s)")
     if feasibility:
         card.setdefault("feasibility", {})
-        card["feasibility_search"] = {"population": population, "generations": generations, "resets": resets,
-                                      "horizon": horizon, "replays": feasibility_episodes}
+        search = {"population": population, "generations": generations, "resets": resets,
+                  "horizon": horizon, "replays": feasibility_episodes, "family": motion_family}
+        if motion_family == "keyframe":
+            search["keyframes"] = keyframes
+        if motion_family == "periodic":
+            card["feasibility_search"] = search
+        else:
+            card.setdefault("feasibility_searches", {})[motion_family] = search
         for split in ("seen", "unseen"):
             per = card["feasibility"].get(split, {}).get("objects", {})
             for name in t.object_names(split):
                 if objects and name not in objects:
                     continue
                 motion, fit = search_motion(task, name, population=population, generations=generations, seed=seed,
-                                            nthread=nthread, log=log, resets=resets, horizon=horizon)
+                                            nthread=nthread, log=log, resets=resets, horizon=horizon,
+                                            family=motion_family, keyframes=keyframes)
                 res = replay_motion(task, split, name, motion, feasibility_episodes, seed + 1, nthread=nthread)
-                per[name] = {"search_best_progress": fit, "success_rate": float(res.success[0]),
-                             "mean_progress_max": float(res.progress_max[0]), "episodes": int(res.episodes[0]),
-                             "motion": {"offset": motion.offset.tolist(), "amplitude": motion.amplitude.tolist(),
-                                        "phase": motion.phase.tolist(), "period_steps": motion.period}}
+                found = {"search_best_progress": fit, "success_rate": float(res.success[0]),
+                         "mean_progress_max": float(res.progress_max[0]), "episodes": int(res.episodes[0]),
+                         "family": motion_family, "motion": motion_to_dict(motion)}
+                old = per.get(name)
+                kept = old is not None and old.get("family", "periodic") != motion_family and \
+                    (old["success_rate"], old["mean_progress_max"]) > (found["success_rate"], found["mean_progress_max"])
+                if not kept:  # a motion of another family is replaced only by a better one
+                    per[name] = found
                 log(f"{task} {split} feasibility {name}: {100 * res.success[0]:.0f}% of {int(res.episodes[0])} "
-                    f"(search best progress {fit:.2f})")
+                    f"(search best progress {fit:.2f}, {motion_family})"
+                    + (f"; kept the card's {old.get('family', 'periodic')} motion ({100 * old['success_rate']:.0f}%)"
+                       if kept else ""))
             if per:
                 card["feasibility"][split] = {
                     "success_rate": float(np.mean([p["success_rate"] for p in per.values()])), "objects": per,
@@ -367,11 +447,16 @@ def card_markdown(card: dict, command: str) -> str:
             lines += [f"Search: `{card.get('feasibility_command', command)}`; population {fs['population']}, "
                       f"{fs['generations']} generations, {fs['resets']} noisy resets per candidate, horizon "
                       f"{fs['horizon'] or 'the episode length'} steps, {fs['replays']} replays per object.", ""]
-        lines += ["| split | object | success | mean max progress |", "|---|---|---|---|"]
+        for family, fs in card.get("feasibility_searches", {}).items():
+            lines += [f"Search ({family} motions, {fs.get('keyframes', '')} keyframes): `{fs.get('command', '')}`; "
+                      f"population {fs['population']}, {fs['generations']} generations, {fs['resets']} noisy resets "
+                      f"per candidate, {fs['replays']} replays per object; an object keeps the better of its "
+                      "motions.", ""]
+        lines += ["| split | object | success | mean max progress | motion |", "|---|---|---|---|---|"]
         for split in ("seen", "unseen"):
             for name, p in card["feasibility"].get(split, {}).get("objects", {}).items():
                 lines.append(f"| {split} | {name} | {100 * p['success_rate']:.0f}% ({p['episodes']} ep.) | "
-                             f"{p['mean_progress_max']:.2f} |")
+                             f"{p['mean_progress_max']:.2f} | {p.get('family', 'periodic')} |")
     if fp:
         what = "actions sampled from the Gaussian" if fp.get("actions") == "sampled" else "the mean action"
         lines += ["", f"Feasibility policy per object ({what}, the better of the rows above): `{fp['run']}` "

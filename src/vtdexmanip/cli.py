@@ -295,7 +295,8 @@ def cmd_calibrate(args) -> int:
             return 2
         with open(path) as f:
             existing = json.load(f)
-        existing["feasibility_command"] = command
+        if args.motion == "periodic":
+            existing["feasibility_command"] = command
         if "command" not in existing:  # cards written before the command was stored: read it from the Markdown
             md = os.path.join(args.out, f"{args.task}.md")
             m = re.search(r"Produced by `([^`]+)`", open(md).read()) if os.path.exists(md) else None
@@ -310,8 +311,11 @@ def cmd_calibrate(args) -> int:
             card = calibrate(args.task, episodes=args.episodes, seed=args.seed, feasibility=args.feasibility,
                              feasibility_episodes=args.feasibility_episodes, generations=args.generations,
                              population=args.population, nthread=args.threads, resets=args.resets,
-                             horizon=args.horizon, objects=objects, card=existing,
+                             horizon=args.horizon, objects=objects, card=existing, motion_family=args.motion,
+                             keyframes=args.keyframes,
                              log=(lambda *a, **k: None) if quiet else print)
+        if args.motion != "periodic" and (args.feasibility or args.feasibility_only):
+            card["feasibility_searches"][args.motion]["command"] = "vtdex calibrate " + " ".join(sys.argv[2:])
         if args.feasibility_run:
             add_feasibility_policy(card, args.feasibility_run, episodes=args.feasibility_episodes,
                                    stochastic=args.feasibility_stochastic,
@@ -495,6 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resets", type=int, default=4, help="noisy resets per candidate in the feasibility search")
     p.add_argument("--horizon", type=int, default=None, help="search horizon in steps (default: episode length)")
     p.add_argument("--objects", default=None, help="comma-separated objects to search (default: all)")
+    p.add_argument("--motion", default="periodic", choices=["periodic", "keyframe"],
+                   help="open-loop motion family of the search: periodic (offset, amplitude, phase per joint) or "
+                        "keyframe (one-shot: --keyframes action vectors interpolated over the horizon)")
+    p.add_argument("--keyframes", type=int, default=6, help="keyframes of a --motion keyframe search")
     p.add_argument("--feasibility-run", default=None, metavar="RUN_DIR",
                    help="evaluate this run (e.g. `vtdex train --actor-privileged`) per object as the card's "
                         "closed-loop feasibility controller; --feasibility-episodes per object; adds to the "

@@ -1,5 +1,7 @@
 """Calibration: cards, chance success, and the asymmetric critic."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -109,6 +111,20 @@ def test_curves_write_csv_and_png(tmp_path):
     assert rows[0].startswith("iteration,env_steps,success_rate") and len(rows) == 3
     assert (tmp_path / "c" / "handover.png").read_bytes()[:4] == b"\x89PNG"
     assert main(["curves", str(tmp_path), "--out", str(tmp_path / "d")]) == 2
+    # redrawn from the CSV alone (the run folder gone), with an evaluation marker from --evals
+    evals = tmp_path / "evals"
+    evals.mkdir()
+    (evals / "handover_base.json").write_text(json.dumps({"splits": {"seen": {"success_rate": 0.25}}}))
+    csv_in = tmp_path / "c" / "handover_base.csv"
+    assert main(["curves", str(csv_in), "--out", str(tmp_path / "e"), "--evals", str(evals)]) == 0
+    assert (tmp_path / "e" / "handover_base.csv").read_text() == csv_in.read_text()
+    assert (tmp_path / "e" / "handover.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["curves", str(csv_in), "--out", str(tmp_path / "c")]) == 0  # in place: same rows
+    assert (tmp_path / "c" / "handover_base.csv").read_text().splitlines() == rows
+    bad = tmp_path / "nothing_base.csv"
+    bad.write_text(csv_in.read_text())
+    assert main(["curves", str(bad), "--out", str(tmp_path / "f")]) == 2
+    assert main(["curves", str(tmp_path / "missing.csv"), "--out", str(tmp_path / "f")]) == 2
 
 
 def test_torch_thread_defaults(monkeypatch):

@@ -339,7 +339,7 @@ def cmd_calibrate(args) -> int:
 def cmd_curves(args) -> int:
     from .curves import write_curves
 
-    for path in write_curves(args.runs, args.out):
+    for path in write_curves(args.runs, args.out, evals_dir=args.evals):
         print(f"written: {path}")
     return 0
 
@@ -517,8 +517,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("curves", help="learning curves of runs: a CSV per run and a PNG per task")
-    p.add_argument("runs", nargs="+", metavar="RUN_DIR")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR|CSV",
+                   help="run folders, or curve CSVs written earlier (<task>_<method>.csv) to redraw a figure")
     p.add_argument("--out", required=True, help="folder for <task>_<method>.csv and <task>.png")
+    p.add_argument("--evals", default=None, metavar="DIR",
+                   help="evaluation markers DIR/<task>_<method>.json for inputs without an eval.json")
     p.set_defaults(func=cmd_curves)
 
     p = sub.add_parser("view", help="render a task scene to a PNG")

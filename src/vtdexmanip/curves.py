@@ -4,6 +4,10 @@ A run's ``history.jsonl`` has one row per PPO iteration; the curve is the rollin
 (the last 200 finished episodes, as the original logs it) and the mean per-episode maximum task
 progress against env steps. Deterministic success on seen and unseen objects, when the run folder
 has an ``eval.json``, is marked at the run's final step.
+
+An input may also be a CSV this module wrote (``<task>_<method>.csv``), so that a figure is redrawn from the
+committed curves after the run folders are gone; ``evals_dir`` (``--evals DIR``) supplies the evaluation
+markers as ``DIR/<task>_<method>.json`` for inputs without an ``eval.json``.
 """
 
 from __future__ import annotations
@@ -32,13 +36,37 @@ def read_history(run_dir: str) -> list[dict]:
     return rows
 
 
+def csv_label(path: str) -> tuple[str, str]:
+    """(task, method) of a curve CSV named ``<task>_<method>.csv`` (the longest task name that prefixes it)."""
+    from .tasks.registry import TASK_MODULES
+
+    stem = os.path.basename(path)[:-len(".csv")]
+    tasks = sorted((t for t in TASK_MODULES if stem.startswith(t + "_") and len(stem) > len(t) + 1), key=len)
+    if not tasks:
+        raise ValueError(f"{path}: a curve CSV is named <task>_<method>.csv with a task of {sorted(TASK_MODULES)}")
+    return tasks[-1], stem[len(tasks[-1]) + 1:]
+
+
+def read_curve_csv(path: str) -> list[dict]:
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames is None or list(reader.fieldnames[:2]) != list(COLUMNS[:2]):
+            raise ValueError(f"{path} is not a curve CSV of `vtdex curves` (its header is not {','.join(COLUMNS)})")
+        rows = []
+        for r in reader:
+            row = {c: (float(r[c]) if r.get(c) not in (None, "") else None) for c in COLUMNS}
+            row["iteration"], row["env_steps"] = int(row["iteration"]), int(row["env_steps"])
+            rows.append(row)
+    return rows
+
+
 def run_label(run_dir: str) -> tuple[str, str]:
     with open(os.path.join(run_dir, "config.json")) as fh:
         run = json.load(fh)["run"]
     return run["task"], run["method"]
 
 
-def write_curves(run_dirs: list[str], out_dir: str) -> list[str]:
+def write_curves(run_dirs: list[str], out_dir: str, evals_dir: str | None = None) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -49,9 +77,23 @@ def write_curves(run_dirs: list[str], out_dir: str) -> list[str]:
     os.makedirs(out_dir, exist_ok=True)
     written = []
     by_task: dict[str, list] = {}
-    for run in run_dirs:
-        task, method = run_label(run)
-        rows = read_history(run)
+    inputs = []
+    for run in run_dirs:  # everything is read before anything is written (an input CSV may be an output)
+        if run.endswith(".csv"):
+            if not os.path.isfile(run):
+                raise FileNotFoundError(f"{run} not found: give a run folder or a curve CSV of `vtdex curves`")
+            (task, method), rows, ev_path = csv_label(run), read_curve_csv(run), None
+        else:
+            (task, method), rows = run_label(run), read_history(run)
+            ev_path = os.path.join(run, "eval.json")
+        if (ev_path is None or not os.path.exists(ev_path)) and evals_dir:
+            ev_path = os.path.join(evals_dir, f"{task}_{method}.json")
+        ev = None
+        if ev_path is not None and os.path.exists(ev_path):
+            with open(ev_path) as fh:
+                ev = json.load(fh)
+        inputs.append((task, method, rows, ev))
+    for task, method, rows, ev in inputs:
         buf = io.StringIO()
         w = csv.writer(buf)
         w.writerow(COLUMNS)
@@ -60,10 +102,6 @@ def write_curves(run_dirs: list[str], out_dir: str) -> list[str]:
         path = os.path.join(out_dir, f"{task}_{method}.csv")
         atomic_write_bytes(path, buf.getvalue().encode())
         written.append(path)
-        ev = None
-        if os.path.exists(os.path.join(run, "eval.json")):
-            with open(os.path.join(run, "eval.json")) as fh:
-                ev = json.load(fh)
         by_task.setdefault(task, []).append((method, rows, ev))
     for task, runs in by_task.items():
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))

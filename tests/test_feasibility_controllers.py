@@ -1,0 +1,46 @@
+"""The closed-loop feasibility controllers of the calibration cards (privileged-state PPO, `vtdex train
+--actor-privileged`, published with `vtdex publish` into docs/results/feasibility/<task>/) solve a seen and
+an unseen object of their task from fresh noisy resets, and the card points at the published folder."""
+
+import json
+import os
+import shutil
+
+import pytest
+
+from vtdexmanip.rl.evaluate import evaluate
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PUBLISHED = os.path.join(ROOT, "docs", "results", "feasibility")
+
+# task -> (a seen object, an unseen object), both at >= 90 % in the card
+CONTROLLERS = {
+    "faucet": ("basin_lever", "garden_knob_s1.1"),
+    "lever": ("deadbolt", "telescoping_slide_s1.1"),
+}
+
+
+@pytest.mark.parametrize("task", sorted(CONTROLLERS))
+def test_published_controller_solves_a_seen_and_an_unseen_object(tmp_path, task):
+    src = os.path.join(PUBLISHED, task)
+    assert os.path.isfile(os.path.join(src, "published.json")), f"{src} is not a published run"
+    run = tmp_path / task  # evaluate writes its eval_*.json into the run folder: a copy, not the repository's
+    shutil.copytree(src, run)
+    seen, unseen = CONTROLLERS[task]
+    res = evaluate(str(run), objects=(seen, unseen), episodes=4, num_envs=8, seed=7)
+    rates = {name: o["success_rate"] for name, o in res["splits"]["objects"]["objects"].items()}
+    assert set(rates) == {seen, unseen}
+    for name, rate in rates.items():
+        assert rate >= 0.75, f"{task} controller solved {name} in {rate:.0%} of 4 episodes ({rates})"
+
+
+@pytest.mark.parametrize("task", sorted(CONTROLLERS))
+def test_card_records_the_published_controller(task):
+    with open(os.path.join(ROOT, "docs", "calibration", f"{task}.json")) as f:
+        card = json.load(f)
+    entry = card["feasibility_policy"]
+    assert entry["run"] == os.path.join("docs", "results", "feasibility", task)
+    with open(os.path.join(PUBLISHED, task, "published.json")) as f:
+        published = json.load(f)
+    assert published["iteration"] == entry["iteration"]
+    assert entry["actor_privileged"] is True

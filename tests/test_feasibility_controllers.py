@@ -13,10 +13,12 @@ from vtdexmanip.rl.evaluate import evaluate
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PUBLISHED = os.path.join(ROOT, "docs", "results", "feasibility")
 
-# task -> (a seen object, an unseen object), both at >= 90 % in the card
+# task -> (a seen object, an unseen object, episodes per object, least success asked): objects at >= 90 % in
+# the card where the controller has some; the hand-over controller solves at most 50-70 % of any object
 CONTROLLERS = {
-    "faucet": ("basin_lever", "garden_knob_s1.1"),
-    "lever": ("deadbolt", "telescoping_slide_s1.1"),
+    "faucet": ("basin_lever", "garden_knob_s1.1", 4, 0.75),
+    "lever": ("deadbolt", "telescoping_slide_s1.1", 4, 0.75),
+    "handover": ("apple", "tennis_ball", 8, 0.125),
 }
 
 
@@ -26,12 +28,12 @@ def test_published_controller_solves_a_seen_and_an_unseen_object(tmp_path, task)
     assert os.path.isfile(os.path.join(src, "published.json")), f"{src} is not a published run"
     run = tmp_path / task  # evaluate writes its eval_*.json into the run folder: a copy, not the repository's
     shutil.copytree(src, run)
-    seen, unseen = CONTROLLERS[task]
-    res = evaluate(str(run), objects=(seen, unseen), episodes=4, num_envs=8, seed=7)
+    seen, unseen, episodes, least = CONTROLLERS[task]
+    res = evaluate(str(run), objects=(seen, unseen), episodes=episodes, num_envs=2 * episodes, seed=7)
     rates = {name: o["success_rate"] for name, o in res["splits"]["objects"]["objects"].items()}
     assert set(rates) == {seen, unseen}
     for name, rate in rates.items():
-        assert rate >= 0.75, f"{task} controller solved {name} in {rate:.0%} of 4 episodes ({rates})"
+        assert rate >= least, f"{task} controller solved {name} in {rate:.0%} of {episodes} episodes ({rates})"
 
 
 @pytest.mark.parametrize("task", sorted(CONTROLLERS))

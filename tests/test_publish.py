@@ -40,6 +40,10 @@ def test_policy_only_publish_evaluates_like_the_run(tmp_path, run, capsys):
     a = evaluate(str(run), "seen", episodes=1, num_envs=2, seed=3)
     b = evaluate(str(pub), "seen", episodes=1, num_envs=2, seed=3)
     assert a["splits"]["seen"]["objects"] == b["splits"]["seen"]["objects"]  # same actions, same episodes
+    # evaluations travel by name: an eval of the published folder rewrites them, the hashed files stay valid
+    again = publish_run(str(run), str(tmp_path / "pub2"))
+    assert again["evaluations"] == ["eval.json"] and "eval.json" not in again["files"]
+    assert (tmp_path / "pub2" / "eval.json").is_file()
     # an existing folder is kept unless asked; a policy-only folder cannot be published as resumable
     assert main(["publish", str(run), "--out", str(pub)]) == 2
     assert "--overwrite" in capsys.readouterr().err

@@ -5,13 +5,16 @@ feasibility controllers, which live in the repository so that anyone can re-eval
     vtdex publish RUN_DIR --out docs/results/feasibility/faucet [--resumable] [--checkpoint PATH]
 
 The folder holds ``config.json``, ``history.jsonl``, the run's evaluation JSONs and
-``checkpoints/latest.pt``: the actor alone by default (a few hundred kB; evaluates, cannot resume), or the
+``checkpoints/latest.pt``: the actor alone by default (under 1 MB; evaluates, cannot resume), or the
 full checkpoint with ``resumable`` (optimizer and simulation state: the run continues exactly where it
-stopped). ``published.json`` records the source, the iteration and a SHA-256 of every file.
+stopped). ``published.json`` records the source, the iteration and a SHA-256 of what is published (config,
+history, checkpoint); the evaluation JSONs are listed by name only, since `vtdex eval` on the folder
+rewrites them.
 """
 
 from __future__ import annotations
 
+import fnmatch
 import glob
 import hashlib
 import os
@@ -69,14 +72,18 @@ def publish_run(run_dir: str, out_dir: str, checkpoint: str | None = None, resum
             shutil.copy2(src, dst)
         else:
             policy_only_checkpoint(src, dst)
-        files = {}
+        files, evaluations = {}, []
         for root, _, names in os.walk(tmp):
             for name in sorted(names):
                 p = os.path.join(root, name)
-                files[os.path.relpath(p, tmp)] = {"sha256": _sha256(p), "bytes": os.path.getsize(p)}
+                rel = os.path.relpath(p, tmp)
+                if any(fnmatch.fnmatch(rel, pattern) for pattern in _EXTRA):
+                    evaluations.append(rel)
+                else:
+                    files[rel] = {"sha256": _sha256(p), "bytes": os.path.getsize(p)}
         manifest = {"source": run_dir, "checkpoint": os.path.abspath(src), "iteration": int(state.get("iteration", 0)),
                     "task": state.get("task"), "method": state.get("method"), "resumable": bool(resumable),
-                    "files": files}
+                    "files": files, "evaluations": sorted(evaluations)}
         atomic_write_json(os.path.join(tmp, "published.json"), manifest)
         if os.path.exists(out_dir):
             old = out_dir + f".old-{os.getpid()}"

@@ -14,11 +14,13 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PUBLISHED = os.path.join(ROOT, "docs", "results", "feasibility")
 
 # task -> (a seen object, an unseen object, episodes per object, least success asked): objects at >= 90 % in
-# the card where the controller has some; the hand-over controller solves at most 50-70 % of any object
+# the card where the controller has some; the hand-over and table controllers solve at most 50-70 % and 40 %
+# of any object
 CONTROLLERS = {
-    "faucet": ("basin_lever", "garden_knob_s1.1", 4, 0.75),
-    "lever": ("deadbolt", "telescoping_slide_s1.1", 4, 0.75),
+    "faucet": ("bathroom_cross", "garden_knob_s1.1", 4, 0.75),
+    "lever": ("deadbolt", "gas_spring_s1.1", 4, 0.75),
     "handover": ("apple", "tennis_ball", 8, 0.125),
+    "table_reorient": ("apple", "orange", 8, 0.125),  # 40 % / 10 % in its card: solvable, far from 90 %
 }
 
 

@@ -17,6 +17,7 @@ PUBLISHED = os.path.join(ROOT, "docs", "results", "feasibility")
 # the card where the controller has some; the hand-over and table controllers solve at most 50-70 % and 40 %
 # of any object
 CONTROLLERS = {
+    "bottle_cap": ("juice_1l", "pill_bottle", 4, 0.75),
     "faucet": ("bathroom_cross", "garden_knob_s1.1", 4, 0.75),
     "lever": ("deadbolt", "gas_spring_s1.1", 4, 0.75),
     "handover": ("apple", "tennis_ball", 8, 0.125),

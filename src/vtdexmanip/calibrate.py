@@ -94,6 +94,8 @@ def make_policy(kind: str, num_envs: int, num_actions: int, seed: int):
 
 # -- feasibility: an open-loop motion found by a cross-entropy search --------------------------------------
 MOTION_FAMILIES = ("periodic", "keyframe")
+
+
 @dataclass
 class Motion:
     """a_t = clip(offset + amplitude * sin(2 pi t / period + phase), -1, 1), per action dimension."""
@@ -105,6 +107,10 @@ class Motion:
 
     def actions(self, t: int) -> np.ndarray:
         return periodic_actions(self.offset, self.amplitude, self.phase, t, self.period)
+
+    def to_dict(self) -> dict:
+        return {"offset": self.offset.tolist(), "amplitude": self.amplitude.tolist(), "phase": self.phase.tolist(),
+                "period_steps": self.period}
 
 
 @dataclass
@@ -146,10 +152,7 @@ def motion_from_dict(d: dict):
 
 
 def motion_to_dict(m) -> dict:
-    if isinstance(m, KeyframeMotion):
-        return m.to_dict()
-    return {"offset": m.offset.tolist(), "amplitude": m.amplitude.tolist(), "phase": m.phase.tolist(),
-            "period_steps": m.period}
+    return m.to_dict()
 
 
 def periodic_actions(offset, amplitude, phase, t, period: float) -> np.ndarray:

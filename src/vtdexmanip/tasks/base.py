@@ -29,6 +29,7 @@ from gymnasium.vector.utils import batch_space
 from ..sim.backend import make_sim
 from ..sim.hand import NUM_PADS, hand_names
 from ..tactile import TactileConfig, TactileModel
+from ..xp import float_array, namespace
 
 PROPRIO_CLIP = 5.0
 VEL_SCALE = 0.2
@@ -74,13 +75,15 @@ SHARED_TERMS = ("action", "success")
 
 
 def action_term(actions: np.ndarray) -> np.ndarray:
-    """Minus the squared action, summed over the action dimensions."""
-    return -np.sum(np.asarray(actions, dtype=np.float64) ** 2, axis=1)
+    """Minus the squared action, summed over the action dimensions (numpy arrays or torch tensors, vtdexmanip.xp)."""
+    xp = namespace(actions)
+    return -xp.sum(float_array(actions, xp) ** 2, axis=1)
 
 
 def success_term(success: np.ndarray) -> np.ndarray:
-    """1 while success is latched, else 0."""
-    return np.asarray(success).astype(np.float64)
+    """1 while success is latched, else 0 (float64, a new array; numpy arrays or torch tensors)."""
+    xp = namespace(success)
+    return xp.astype(xp.asarray(success), xp.float64)
 
 
 class _FromConfig:

@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 
 from ..sim.quat import quat_rotate
+from ..xp import float_array, namespace
 from .base import VTDexEnv, action_term  # noqa: F401  (action_term: the env applies it; kept here by name)
 
 # Palm-frame facts from the hand model (mount frame, metres): the palm's collision box spans
@@ -72,19 +73,21 @@ class FreeObjectState:
 
 
 # -- reward terms used by more than one task --------------------------------------------------------------
+# Each takes numpy arrays or torch tensors and returns the same kind (vtdexmanip.xp).
 def angle_term(theta: np.ndarray, cap: float = 7.0) -> np.ndarray:
     """Joint angle capped at `cap` (BottleCap's cap, Faucet's handle)."""
-    return np.minimum(theta, cap)
+    return namespace(theta).clip(theta, max=cap)
 
 
 def tip_height_term(tip_z: np.ndarray, target_z: np.ndarray) -> np.ndarray:
     """exp(-10 * sum over the five tips of |target_z - tip_z|); tip_z (N, 5), target_z (N,)."""
-    return np.exp(-10.0 * np.sum(np.abs(np.asarray(target_z)[:, None] - tip_z), axis=1))
+    xp = namespace(tip_z, target_z)
+    return xp.exp(-10.0 * xp.sum(xp.abs(xp.asarray(target_z)[:, None] - tip_z), axis=1))
 
 
 def distance_term(d_xy: np.ndarray) -> np.ndarray:
-    return -np.asarray(d_xy, dtype=float)
+    return -float_array(d_xy, namespace(d_xy))
 
 
 def spin_term(omega_z: np.ndarray, clip: float = 10.0) -> np.ndarray:
-    return np.clip(omega_z, -clip, clip)
+    return namespace(omega_z).clip(omega_z, -clip, clip)

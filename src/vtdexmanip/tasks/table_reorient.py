@@ -37,13 +37,15 @@ from ..sim.hand import attach_hand
 from ..sim.objects.shapes import OBJECT_FRICTION, ShapeObject, add_object_body, shape_objects
 from ..sim.quat import quat_mul, rotation_distance, tilt_cos, yaw_quat
 from ..sim.user_objects import UserObject, load_user_object
+from ..xp import namespace
 from .base import EnvConfig, Task, VTDexEnv
 from .common import (KNUCKLE_MID, FreeObjectState, distance_term, mount_pose, spin_term,
                      tip_height_term)
 
 # -- reward terms (the ones shared with the in-hand task are in tasks/common.py) --------------------------------
 def rotation_term(rot: np.ndarray, eps: float = 0.1) -> np.ndarray:
-    return 1.0 / (np.abs(rot) + eps)
+    """1 / (|rot| + eps) (numpy arrays or torch tensors, vtdexmanip.xp)."""
+    return 1.0 / (namespace(rot).abs(rot) + eps)
 
 
 # -- the task --------------------------------------------------------------------------------------------------

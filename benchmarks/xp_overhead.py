@@ -6,6 +6,8 @@ This times, in the same process and interleaved (A, B, A, B, ... so that load on
 * each ported function on numpy inputs of an env batch's size: today's version against the version at
   `--baseline` (a git revision from before the port; its functions are read with ``git show`` and compiled
   here), reported as ``speed_ratio`` = baseline time / today's time;
+* the same functions on float64 CPU tensors (``torch_cpu_us``: what "torch ops throughout" would cost
+  the CPU back end, whose state is numpy);
 * the dispatch alone (`namespace(x)`, `namespace(x, y)`) next to a function body;
 * full `VTDexEnv.step` env steps/s of the default task built with `vtdexmanip.envs.make_vec`, once with
   today's functions and once with the baseline's patched in everywhere the package refers to them.
@@ -29,12 +31,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 import vtdexmanip  # noqa: F401  (sets MUJOCO_GL)
 from vtdexmanip import tactile
 from vtdexmanip.envs import make_vec
 from vtdexmanip.sim import quat
-from vtdexmanip.tasks import base, common, table_reorient
+from vtdexmanip.tasks import base, bottle_cap, common, faucet, table_reorient
 from vtdexmanip.xp import namespace
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,7 +51,19 @@ PORTED = {
                                                "world_angular_velocity"]),
     "src/vtdexmanip/tasks/base.py": (base, ["action_term", "success_term"]),
     "src/vtdexmanip/tasks/table_reorient.py": (table_reorient, ["rotation_term"]),
+    "src/vtdexmanip/tasks/bottle_cap.py": (bottle_cap, ["velocity_term"]),
+    "src/vtdexmanip/tasks/faucet.py": (faucet, ["velocity_term"]),
 }
+
+
+def key(path: str, name: str) -> str:
+    """A ported name, qualified by its file's stem where two files define it (``bottle_cap.velocity_term``)."""
+    dup = sum(name in names for _, names in PORTED.values()) > 1
+    return f"{Path(path).stem}.{name}" if dup else name
+
+
+def today_objects() -> dict[str, object]:
+    return {key(path, name): getattr(module, name) for path, (module, names) in PORTED.items() for name in names}
 
 
 def baseline_objects(rev: str) -> dict[str, object]:
@@ -74,7 +89,7 @@ def baseline_objects(rev: str) -> dict[str, object]:
         if "world_angular_velocity" in names:  # it calls quat_rotate: the baseline's, not today's
             glob["quat_rotate"] = out["quat_rotate"]
         for name in names:
-            out[name] = glob[name]
+            out[key(path, name)] = glob[name]
     return out
 
 
@@ -106,16 +121,20 @@ def function_cases(n: int, rng) -> dict[str, tuple]:
         "action_term": ((rng.uniform(-1, 1, (n, 20)),), lambda F, a: F["action_term"](a)),
         "success_term": ((rng.random(n) > 0.5,), lambda F, a: F["success_term"](a)),
         "rotation_term": ((v[:, 2],), lambda F, a: F["rotation_term"](a, 0.1)),
+        "bottle_cap.velocity_term": ((v[:, 0] * 8, rng.random((n, 20)) > 0.97),
+                                     lambda F, a, b: F["bottle_cap.velocity_term"](a, b, 10.0, True)),
+        "faucet.velocity_term": ((v[:, 1] * 12,), lambda F, a: F["faucet.velocity_term"](a, 10.0)),
     }
     for label, cfg in (("tactile_bits", tactile.TactileConfig(noise_std=0.01)),
                        ("tactile_bits_hysteresis", tactile.TactileConfig(noise_std=0.01, hysteresis=(0.01, 0.03)))):
         models = {}
 
         def bits(F, a, cfg=cfg, models=models):
-            cls = F["TactileModel"]
-            if cls not in models:
-                models[cls] = cls(n, 20, cfg, rng=np.random.default_rng(0))
-            return models[cls].bits(a)
+            cls, host = F["TactileModel"], isinstance(a, np.ndarray)
+            if (cls, host) not in models:
+                rng = np.random.default_rng(0) if host else torch.Generator().manual_seed(0)
+                models[cls, host] = cls(n, 20, cfg, rng=rng)
+            return models[cls, host].bits(a)
         cases[label] = ((f,), bits)
     return cases
 
@@ -128,18 +147,26 @@ def per_call_us(fn, args, calls: int) -> float:
 
 
 def time_functions(today: dict, old: dict, n: int, rounds: int, calls: int) -> tuple[dict, bool]:
+    """Per-call times of today's numpy path, the baseline's, and today's functions on float64 CPU tensors
+    (the other design the issue names: torch ops throughout, numpy state wrapped by torch.from_numpy)."""
     rng = np.random.default_rng(0)
     results, identical = {}, True
     for name, (args, call) in function_cases(n, rng).items():
         a = call(today, *args)
         b = call(old, *args)
         identical &= bool(type(a) is type(b) and a.dtype == b.dtype and a.tobytes() == b.tobytes())
-        t_new, t_old = [], []
-        for _ in range(rounds):  # interleaved
-            t_new.append(per_call_us(lambda *x: call(today, *x), args, calls))
-            t_old.append(per_call_us(lambda *x: call(old, *x), args, calls))
-        new, base_ = statistics.median(t_new), statistics.median(t_old)
-        results[name] = {"today_us": round(new, 3), "baseline_us": round(base_, 3), "speed_ratio": round(base_ / new, 3)}
+        targs = tuple(torch.from_numpy(x) for x in args)
+        t_new, t_old, t_torch = [], [], []
+        with torch.no_grad():
+            call(today, *targs)
+            for _ in range(rounds):  # interleaved
+                t_new.append(per_call_us(lambda *x: call(today, *x), args, calls))
+                t_old.append(per_call_us(lambda *x: call(old, *x), args, calls))
+                t_torch.append(per_call_us(lambda *x: call(today, *x), targs, calls))
+        new, base_, tt = statistics.median(t_new), statistics.median(t_old), statistics.median(t_torch)
+        results[name] = {"today_us": round(new, 3), "baseline_us": round(base_, 3),
+                         "speed_ratio": round(base_ / new, 3),
+                         "torch_cpu_us": round(tt, 3)}
     return results, identical
 
 
@@ -173,9 +200,11 @@ def env_rates(task: str, n: int, nthread: int, today: dict, old: dict, blocks: i
     actions = rng.uniform(-1, 1, size=(steps, n, env.num_actions))
     to_old = {id(today[k]): old[k] for k in today}
     rates = {"today": [], "baseline": []}
+    patched = []
 
     def run(which: str) -> None:
         undo = patch_everywhere(to_old) if which == "baseline" else []
+        patched.append(len(undo))
         old_cls = env.tactile_model.__class__
         if which == "baseline":
             env.tactile_model.__class__ = old["TactileModel"]
@@ -197,7 +226,8 @@ def env_rates(task: str, n: int, nthread: int, today: dict, old: dict, blocks: i
     today_rate, base_rate = statistics.median(rates["today"]), statistics.median(rates["baseline"])
     return {"task": task, "num_envs": n, "nthread": nthread, "blocks": blocks, "steps_per_block": steps,
             "today_env_steps_per_s": round(today_rate, 1), "baseline_env_steps_per_s": round(base_rate, 1),
-            "ratio_today_over_baseline": round(today_rate / base_rate, 4)}
+            "ratio_today_over_baseline": round(today_rate / base_rate, 4),
+            "module_attributes_patched_for_baseline": max(patched)}
 
 
 def main() -> None:
@@ -208,12 +238,13 @@ def main() -> None:
     p.add_argument("--task", default="bottle_cap")
     p.add_argument("--rounds", type=int, default=7)
     p.add_argument("--calls", type=int, default=2000)
-    p.add_argument("--blocks", type=int, default=6)
+    p.add_argument("--blocks", type=int, default=10)
     p.add_argument("--steps", type=int, default=100)
     args = p.parse_args()
+    torch.set_num_threads(1)
 
     old = baseline_objects(args.baseline)
-    today = {name: getattr(module, name) for module, names in PORTED.values() for name in names}
+    today = today_objects()
     functions, identical = time_functions(today, old, args.envs, args.rounds, args.calls)
     out = {
         "baseline": args.baseline,
@@ -224,6 +255,7 @@ def main() -> None:
         "min_function_speed_ratio": min(r["speed_ratio"] for r in functions.values()),
         "sum_today_us": round(sum(r["today_us"] for r in functions.values()), 2),
         "sum_baseline_us": round(sum(r["baseline_us"] for r in functions.values()), 2),
+        "sum_torch_cpu_us": round(sum(r["torch_cpu_us"] for r in functions.values()), 2),
         "env_step": env_rates(args.task, args.envs, args.nthread, today, old, args.blocks, args.steps),
     }
     # one env step (all envs) in microseconds, for scale against the sums above

@@ -10,7 +10,7 @@ from array_api_compat import torch as compat_torch
 from vtdexmanip import tactile
 from vtdexmanip.sim import quat
 from vtdexmanip.tactile import TactileConfig, TactileModel
-from vtdexmanip.tasks import base, common, table_reorient
+from vtdexmanip.tasks import base, bottle_cap, common, faucet, table_reorient
 from vtdexmanip.xp import asarray_like, float_array, namespace
 
 N = 64
@@ -36,12 +36,16 @@ def _cases():
         ("voltage_to_force", tactile.voltage_to_force,
          lambda r: (np.where(r.random((N, 20)) < 0.05, np.nan, r.uniform(0.0, 2.0, size=(N, 20))),)),
         ("angle_term", lambda th: common.angle_term(th, 7.0), lambda r: (r.uniform(-2, 9, size=N),)),
-        ("tip_height_term", common.tip_height_term, lambda r: (r.uniform(0.3, 0.6, size=(N, 5)), r.uniform(0.3, 0.6, N))),
+        ("tip_height_term", common.tip_height_term,
+         lambda r: (r.uniform(0.3, 0.6, size=(N, 5)), r.uniform(0.3, 0.6, N))),
         ("distance_term", common.distance_term, lambda r: (r.uniform(0, 1, size=N),)),
         ("spin_term", lambda w: common.spin_term(w, 10.0), lambda r: (r.normal(0, 12, size=N),)),
         ("action_term", base.action_term, lambda r: (r.uniform(-1, 1, size=(N, 20)),)),
         ("success_term", base.success_term, lambda r: (r.random(N) > 0.5,)),
         ("rotation_term", lambda rot: table_reorient.rotation_term(rot, 0.1), lambda r: (r.uniform(-3, 3, size=N),)),
+        ("bottle_cap.velocity_term", lambda v, pads: bottle_cap.velocity_term(v, pads, 10.0, True),
+         lambda r: (r.normal(0, 8, size=N), r.random((N, 20)) > 0.97)),
+        ("faucet.velocity_term", lambda v: faucet.velocity_term(v, 10.0), lambda r: (r.normal(0, 12, size=N),)),
     ]
 
 
@@ -161,7 +165,8 @@ def test_tactile_model_on_meta_tensors():
     m = TactileModel(8, 20, cfg, rng=lambda shape: torch.empty(shape, dtype=torch.float64, device="meta"))
     with torch.no_grad():
         out = m.bits(torch.empty(8, 20, dtype=torch.float64, device="meta"))
-        out_ids = m.bits(torch.empty(2, 20, dtype=torch.float64, device="meta"), ids=torch.tensor([1, 5], device="meta"))
+        out_ids = m.bits(torch.empty(2, 20, dtype=torch.float64, device="meta"),
+                         ids=torch.tensor([1, 5], device="meta"))
     assert out.device.type == "meta" and out_ids.shape == (2, 20) and m.state.device.type == "meta"
     m.reset([1])
     assert m.state.device.type == "meta"

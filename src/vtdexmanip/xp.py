@@ -45,7 +45,9 @@ def namespace(*arrays):
         return np
     tensor = host = False
     for a in arrays:
-        if isinstance(a, torch.Tensor):
+        if type(a) is np.ndarray:  # the CPU path's case first: an exact type test is the cheapest
+            host = True
+        elif isinstance(a, torch.Tensor):
             tensor = True
         elif isinstance(a, np.ndarray):
             host = True

@@ -25,7 +25,8 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def quat_conj(q: np.ndarray) -> np.ndarray:
     xp = namespace(q)
     q = float_array(q, xp)
-    return xp.concat([q[..., :1], q[..., 1:] * -1.0], axis=-1)  # * -1.0, not negation: a NaN keeps its sign bit as before
+    # times -1.0 rather than negation: a NaN keeps its sign bit as in the earlier q * [1, -1, -1, -1]
+    return xp.concat([q[..., :1], q[..., 1:] * -1.0], axis=-1)
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ from ..sim.hand import PAD_NAMES, attach_hand, hand_names
 from ..sim.objects.bottles import Bottle, bottles
 from ..sim.user_bottles import UserBottle, load_user_bottle
 from .base import EnvConfig, Task, VTDexEnv
+from ..xp import namespace
 from .common import angle_term, tip_height_term
 
 
@@ -161,11 +162,13 @@ class BottleCapTask(Task):
 
 
 def velocity_term(dtheta: np.ndarray, pads_on_cap: np.ndarray, clip: float = 10.0, gate: bool = True) -> np.ndarray:
-    """Clamped cap velocity; positive values count only while at least one pad touches the cap."""
-    v = np.clip(dtheta, -clip, clip)
+    """Clamped cap velocity; positive values count only while at least one pad touches the cap.
+    (numpy arrays or torch tensors, vtdexmanip.xp)"""
+    xp = namespace(dtheta, pads_on_cap)
+    v = xp.clip(dtheta, -clip, clip)
     if gate:
-        touching = pads_on_cap.any(axis=1)
-        v = np.where((v > 0) & ~touching, 0.0, v)
+        touching = xp.any(pads_on_cap, axis=1)
+        v = xp.where((v > 0) & ~touching, 0.0, v)
     return v
 
 

@@ -24,6 +24,7 @@ from ..sim import scene
 from ..sim.hand import PAD_NAMES, attach_hand, hand_names
 from ..sim.objects.faucets import NUM_ARMS, SEEN_FAUCETS, Faucet, faucets
 from ..sim.quat import quat_rotate_inverse
+from ..xp import namespace
 from .base import EnvConfig, Task, VTDexEnv
 from .common import angle_term, mount_homes, place_hands, tip_height_term
 
@@ -274,8 +275,8 @@ class FaucetTask(Task):
 
 
 def velocity_term(dtheta: np.ndarray, clip: float = 10.0) -> np.ndarray:
-    """Clamped handle velocity (no touch gate in this task)."""
-    return np.clip(dtheta, -clip, clip)
+    """Clamped handle velocity (no touch gate in this task; numpy arrays or torch tensors, vtdexmanip.xp)."""
+    return namespace(dtheta).clip(dtheta, -clip, clip)
 
 
 __all__ = ["FaucetConfig", "FaucetTask", "UserFaucet", "angle_term", "velocity_term", "tip_height_term"]

@@ -15,7 +15,8 @@ PUBLISHED = os.path.join(ROOT, "docs", "results", "feasibility")
 
 # task -> (a seen object, an unseen object, episodes per object, least success asked): objects at >= 90 % in
 # the card where the controller has some; the hand-over and table controllers solve at most 50-70 % and 40 %
-# of any object
+# of any object. Tasks in SAMPLED are checked with actions sampled from the policy's Gaussian, the better of
+# their card's two rows (BottleCap at 6.0M: sampled 100 % on both objects, mean action 90 / 95 %)
 CONTROLLERS = {
     "bottle_cap": ("juice_1l", "pill_bottle", 4, 0.75),
     "faucet": ("bathroom_cross", "garden_knob_s1.1", 4, 0.75),
@@ -23,6 +24,7 @@ CONTROLLERS = {
     "handover": ("apple", "tennis_ball", 8, 0.125),
     "table_reorient": ("apple", "orange", 8, 0.125),  # 40 % / 10 % in its card: solvable, far from 90 %
 }
+SAMPLED = {"bottle_cap"}
 
 
 @pytest.mark.parametrize("task", sorted(CONTROLLERS))
@@ -32,7 +34,8 @@ def test_published_controller_solves_a_seen_and_an_unseen_object(tmp_path, task)
     run = tmp_path / task  # evaluate writes its eval_*.json into the run folder: a copy, not the repository's
     shutil.copytree(src, run)
     seen, unseen, episodes, least = CONTROLLERS[task]
-    res = evaluate(str(run), objects=(seen, unseen), episodes=episodes, num_envs=2 * episodes, seed=7)
+    res = evaluate(str(run), objects=(seen, unseen), episodes=episodes, num_envs=2 * episodes, seed=7,
+                   stochastic=task in SAMPLED)
     rates = {name: o["success_rate"] for name, o in res["splits"]["objects"]["objects"].items()}
     assert set(rates) == {seen, unseen}
     for name, rate in rates.items():

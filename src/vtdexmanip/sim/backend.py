@@ -12,7 +12,9 @@ After `step` the derived fields and sensors describe the new state (`mjSTAGE_ACC
 simulation's model defaults without a forward (the caller writes the state, then calls `forward`).
 
     cpu   `sim.batch.BatchSim`: C MuJoCo, one `mujoco.batch.Batch` call per policy step, float64
-    warp  `sim.warp_sim.WarpSim`: MuJoCo Warp, one world per simulation, on a Warp device, float32
+    warp  `sim.warp_sim.WarpSim`: MuJoCo Warp, one world per simulation, on a Warp device, float32;
+          with ``arrays="torch"`` the arrays above are torch tensors on that device instead of host mirrors
+          (`EnvConfig.array_backend`), and `warning_counts()` / `failed` are device tensors too
 """
 
 from __future__ import annotations

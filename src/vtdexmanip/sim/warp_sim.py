@@ -20,8 +20,19 @@ state the task may have written (qpos, qvel, act, ctrl, mocap, warm start), runs
 calls and one `forward` (so sensors describe the new state, as `BatchSim`'s `mjSTAGE_ACC`), and pulls the
 state and outputs back. On Warp's CPU device these transfers are memcpys of a few KiB per policy step; on a
 GPU they are one host round trip per policy step (small arrays, but a synchronisation). The device arrays
-themselves are `device_arrays()` (`wp.array`) and `torch_views()` (`wp.to_torch`, zero-copy): the path for
-device-resident (torch) task code, which this back end does not have yet.
+themselves are `device_arrays()` (`wp.array`) and `torch_views()` (`wp.to_torch`, zero-copy).
+
+State on the device (``WarpSim(..., arrays="torch")``, used by ``EnvConfig(array_backend="torch")``). The
+task-facing attributes are then torch tensors on the Warp device with the same (N, ...) shapes, float32 as
+Warp keeps them: with one structure group holding worlds 0..N-1 in order (BottleCap) they are the
+zero-copy `torch_views()` themselves, so `step` launches the kernels and nothing else moves; with several
+groups they are (N, ...) tensors that `step` / `forward` scatter into the groups' arrays before and gather
+from them after (device-side copies, no host round trip). Overflow flags are counted on the device
+(`warning_counts()`, `solver_limit_counts` and `failed` are device tensors; the per-step RuntimeWarning that
+names the overflowed buffer needs a host read and is left out: the env reports such worlds as unstable).
+`reset(ids)` writes each world's defaults from device copies. For reset code that is numpy (the tasks'
+resets), `host_stage` holds float64 host arrays of the same shapes in which the rows of the envs being reset
+are computed, and `upload(ids)` copies those rows to the device (host -> device, at resets only).
 """
 
 from __future__ import annotations
@@ -32,6 +43,9 @@ import mujoco
 import numpy as np
 
 from .batch import STATE_FIELDS
+
+ARRAYS = ("numpy", "torch")
+"""What the task-facing state is: float64 host mirrors ("numpy") or torch tensors on the Warp device ("torch")."""
 
 PUSHED = ("qpos", "qvel", "act", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart")
 """State the host may write between steps; pushed to the device before every step / forward."""
@@ -218,7 +232,9 @@ class WarpSim:
     """
 
     def __init__(self, models: list[mujoco.MjModel], nthread: int = 0, outputs: tuple[str, ...] = (),
-                 device: str | None = None, nconmax: int = 48, njmax: int | None = None):
+                 device: str | None = None, nconmax: int = 48, njmax: int | None = None, arrays: str = "numpy"):
+        if arrays not in ARRAYS:
+            raise ValueError(f"WarpSim arrays must be one of {ARRAYS}, got {arrays!r}")
         if not models:
             raise ValueError("WarpSim needs at least one model")
         wp, mjw = _require_warp()
@@ -259,8 +275,11 @@ class WarpSim:
         order = [b[np.argsort(m.body_mocapid[b])] for b, m in zip(mocap_bodies, self.models)]
         self._mocap_pos0 = np.stack([m.body_pos[o] for m, o in zip(self.models, order)])
         self._mocap_quat0 = np.stack([m.body_quat[o] for m, o in zip(self.models, order)])
-        self.reset(np.arange(self.nsim))  # each world's own defaults (put_data tiles the first model's)
+        self.arrays = arrays
+        self._reset_host(np.arange(self.nsim))  # each world's own defaults (put_data tiles the first model's)
         self._push_state()
+        if arrays == "torch":
+            self._init_device_state()
 
     # -- BatchSim interface -----------------------------------------------------------------------
     @property
@@ -276,6 +295,13 @@ class WarpSim:
 
     def step(self, nstep: int) -> None:
         """Advance every world by `nstep` substeps; sensors and kinematics describe the new state."""
+        if self.arrays == "torch":
+            self._scatter()
+            for g in self.groups:
+                g.step(nstep)
+            self._gather()
+            self._count_overflow_device()
+            return
         self.failed[:] = False
         self._push_state()
         for g in self.groups:
@@ -285,6 +311,13 @@ class WarpSim:
 
     def forward(self, ids=None) -> None:
         """Recompute derived fields and sensors from the state (all worlds: Warp launches per group)."""
+        if self.arrays == "torch":
+            self._scatter()
+            for g in self.groups:
+                if ids is None or not isinstance(ids, np.ndarray) or np.isin(g.ids, ids).any():
+                    g.forward()
+            self._gather()
+            return
         self._push_state()
         for g in self.groups:
             if ids is None or np.isin(g.ids, ids).any():
@@ -293,6 +326,12 @@ class WarpSim:
 
     def reset(self, ids) -> None:
         """Model defaults (each world's own qpos0 and mocap poses), zero velocities, controls, warm start."""
+        if self.arrays == "torch":
+            self._reset_device(ids)
+        else:
+            self._reset_host(ids)
+
+    def _reset_host(self, ids) -> None:
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         h = self._host
         h["qpos"][ids] = self._qpos0[ids]
@@ -304,23 +343,33 @@ class WarpSim:
 
     def warning_counts(self) -> np.ndarray:
         """(nsim,) contact / constraint buffer overflows counted so far per world (Warp has no MuJoCo warnings)."""
-        return self._warnings.copy()
+        return self._warnings.clone() if self.arrays == "torch" else self._warnings.copy()
 
     def get_state(self) -> dict[str, np.ndarray]:
+        """float64 host copies of the state (in "torch" mode a device -> host copy: for checkpoints, not per step)."""
+        if self.arrays == "torch":
+            return {name: self._dev[name].cpu().numpy().astype(np.float64) for name in STATE_FIELDS
+                    if self._dev[name].numel()}
         return {name: self._host[name].copy() for name in STATE_FIELDS if self._host[name].size}
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
-        for name, value in state.items():
-            self._host[name][:] = value
+        if self.arrays == "torch":
+            for name, value in state.items():
+                dst = self._dev[name]
+                dst.copy_(self._torch.as_tensor(np.asarray(value)).reshape(dst.shape))
+        else:
+            for name, value in state.items():
+                self._host[name][:] = value
         self.forward()
 
     def get_data(self, i: int) -> mujoco.MjData:
         """A C MuJoCo MjData of world i at its current state (a snapshot, e.g. for the EGL renderer)."""
         m = self.models[i]
         data = mujoco.MjData(m)
+        state = self.get_state() if self.arrays == "torch" else self._host
         for name in STATE_FIELDS:
-            if self._host[name].size:
-                getattr(data, name)[:] = self._host[name][i].reshape(getattr(data, name).shape)
+            if name in state and state[name].size:
+                getattr(data, name)[:] = state[name][i].reshape(getattr(data, name).shape)
         mujoco.mj_forward(m, data)
         return data
 
@@ -333,7 +382,99 @@ class WarpSim:
         """Zero-copy torch tensors of `device_arrays(name)` (`wp.to_torch`), on the Warp device."""
         return [self.wp.to_torch(a) for a in self.device_arrays(name)]
 
+    @property
+    def host_stage(self) -> "HostStage":
+        """("torch" mode) host arrays in which numpy reset code computes the rows of the envs it resets."""
+        return self._stage
+
+    def upload(self, ids) -> None:
+        """("torch" mode) copy rows `ids` of the host stage's state (`PUSHED`) to the device state."""
+        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+        if ids.size == 0:
+            return
+        torch = self._torch
+        ids_t = torch.as_tensor(ids, device=self._tdevice)
+        for name in PUSHED:
+            dst = self._dev[name]
+            if dst.numel():
+                dst[ids_t] = torch.as_tensor(self._host[name][ids]).to(device=self._tdevice, dtype=dst.dtype)
+
     # -- internals -----------------------------------------------------------------------------------
+    def _init_device_state(self) -> None:
+        import torch
+
+        self._torch = torch
+        self._tdevice = self.wp.device_to_torch(self.device)
+        dense = len(self.groups) == 1 and np.array_equal(self.groups[0].ids, np.arange(self.nsim))
+        self._dense = dense
+        """One group holding worlds 0..N-1 in order: the task-facing tensors are the group's arrays themselves."""
+        self._group_ids = [torch.as_tensor(g.ids, device=self._tdevice) for g in self.groups]
+        self._dev: dict[str, object] = {}
+        self._views: dict[str, list] = {}
+        for name in self._host:
+            views = [v.view((g.nworld,) + self._host[name].shape[1:]) for g, v in zip(self.groups, self.torch_views(name))]
+            self._views[name] = views
+            if dense:
+                self._dev[name] = views[0]
+            else:
+                self._dev[name] = torch.empty(self._host[name].shape, dtype=views[0].dtype, device=self._tdevice)
+        self._gather()
+        d = self._dev
+        self.qpos, self.qvel, self.ctrl = d["qpos"], d["qvel"], d["ctrl"]
+        self.mocap_pos = d["mocap_pos"] if self.model.nmocap else None
+        self.mocap_quat = d["mocap_quat"] if self.model.nmocap else None
+        self.outputs = {name: d[name] for name in self.outputs}
+        self.failed = torch.zeros(self.nsim, dtype=torch.bool, device=self._tdevice)
+        self._warnings = torch.zeros(self.nsim, dtype=torch.int64, device=self._tdevice)
+        self.solver_limit_counts = torch.zeros(self.nsim, dtype=torch.int64, device=self._tdevice)
+        self._overflow = [self.wp.to_torch(g.d.overflow) for g in self.groups]
+        self._defaults = {"qpos": torch.as_tensor(self._qpos0, device=self._tdevice).to(d["qpos"].dtype)}
+        if self.model.nmocap:
+            self._defaults["mocap_pos"] = torch.as_tensor(self._mocap_pos0, device=self._tdevice).to(d["mocap_pos"].dtype)
+            self._defaults["mocap_quat"] = torch.as_tensor(self._mocap_quat0, device=self._tdevice).to(d["mocap_quat"].dtype)
+        self._stage = HostStage(self)
+
+    def _scatter(self) -> None:
+        """("torch" mode, several groups) the state the task may have written into the groups' arrays."""
+        if self._dense:
+            return
+        for name in PUSHED:
+            full = self._dev[name]
+            if full.numel():
+                for ids_t, view in zip(self._group_ids, self._views[name]):
+                    view.copy_(full[ids_t])
+
+    def _gather(self) -> None:
+        """("torch" mode, several groups) every group's state and outputs into the (N, ...) tensors."""
+        if self._dense:
+            return
+        for name, full in self._dev.items():
+            if full.numel():
+                for ids_t, view in zip(self._group_ids, self._views[name]):
+                    full[ids_t] = view
+
+    def _count_overflow_device(self) -> None:
+        limits = int(SOLVER_LIMITS)
+        self.failed.zero_()  # Warp has no failing step (C MuJoCo's SimulationError); kept for the interface
+        for ids_t, flags in zip(self._group_ids, self._overflow):
+            self.solver_limit_counts[ids_t] += ((flags & limits) != 0).to(self.solver_limit_counts.dtype)
+            self._warnings[ids_t] += ((flags & ~limits) != 0).to(self._warnings.dtype)
+            flags.zero_()
+
+    def _reset_device(self, ids) -> None:
+        from ..xp import asarray_like
+
+        d = self._dev
+        ids_t = asarray_like(np.asarray(ids, dtype=np.int64).reshape(-1) if not hasattr(ids, "device") else ids,
+                             d["qpos"]).reshape(-1)
+        d["qpos"][ids_t] = self._defaults["qpos"][ids_t]
+        for name in ("qvel", "act", "ctrl", "qacc_warmstart"):
+            if d[name].numel():
+                d[name][ids_t] = 0.0
+        if self.model.nmocap:
+            d["mocap_pos"][ids_t] = self._defaults["mocap_pos"][ids_t]
+            d["mocap_quat"][ids_t] = self._defaults["mocap_quat"][ids_t]
+
     def _push_state(self) -> None:
         for g in self.groups:
             for name in PUSHED:
@@ -363,3 +504,21 @@ class WarpSim:
                 warnings.warn(f"warp back end: buffer overflow {kinds} in world(s) {bad[:10].tolist()}; raise "
                               "EnvConfig.warp_nconmax / warp_njmax (WarpSim(nconmax=..., njmax=...))",
                               RuntimeWarning, stacklevel=3)
+
+
+class HostStage:
+    """("torch" mode) float64 host arrays with the sim's shapes, where numpy reset code writes the rows of the
+    envs it resets (`WarpSim.upload` then copies those rows to the device). It offers the part of the back-end
+    interface that reset code uses: `reset(ids)` (each world's defaults, as `WarpSim.reset`), qpos, qvel, ctrl,
+    mocap_pos, mocap_quat, model, models, nsim. Only the rows being reset hold meaningful values."""
+
+    def __init__(self, sim: WarpSim):
+        self._sim = sim
+        self.model, self.models, self.nsim = sim.model, sim.models, sim.nsim
+        h = sim._host
+        self.qpos, self.qvel, self.ctrl = h["qpos"], h["qvel"], h["ctrl"]
+        self.mocap_pos = h["mocap_pos"] if sim.model.nmocap else None
+        self.mocap_quat = h["mocap_quat"] if sim.model.nmocap else None
+
+    def reset(self, ids) -> None:
+        self._sim._reset_host(ids)

@@ -68,6 +68,14 @@ class EnvConfig:
     """warp back end: contacts allocated per world (one buffer per structure group)."""
     warp_njmax: int | None = None
     """warp back end: constraint rows per world (None: nv + 4 * warp_nconmax + 32)."""
+    array_backend: str = "numpy"
+    """What the task code computes on: "numpy" (host arrays, every back end) or "torch" (the warp back end's
+    device state as torch tensors, nothing through host memory per step; tasks that declare it in
+    `Task.array_backends`, no camera yet): actions, observations, rewards, flags and reward terms are then
+    torch tensors on the Warp device. See `VTDexEnv`."""
+
+
+ARRAY_BACKENDS = ("numpy", "torch")
 
 
 SHARED_TERMS = ("action", "success")
@@ -122,6 +130,9 @@ class Task:
     """MjData output fields the task reads through env.sim[...] (each is copied after every step)."""
     actor_privileged: ClassVar[bool] = False
     """True where the original benchmark fed privileged state to the actor (hand-over); runs may turn it off."""
+    array_backends: ClassVar[tuple[str, ...]] = ("numpy",)
+    """`EnvConfig.array_backend` values the task's state reads, rewards, success, termination and observation
+    code run on ("torch": they go through `vtdexmanip.xp` and the env's `on_device` constants)."""
 
     def __init__(self, config: Any = None):
         self.config = config if config is not None else self.default_config()
@@ -196,6 +207,17 @@ class VTDexEnv(VectorEnv):
     (N, 20 bits), ``tactile_force`` (N, 20 newtons) and ``privileged`` (N, task-specific).
     Finished envs are reset within the same step (`AutoresetMode.SAME_STEP`); the last
     observation of a finished episode is in ``info["final_obs"]``.
+
+    ``EnvConfig(array_backend="torch")`` (warp back end, tasks listing "torch" in `Task.array_backends`, no
+    camera): the task and env code run on the warp back end's device state (`WarpSim(arrays="torch")`), so
+    actions go in and observations, rewards, terminated / truncated, ``info`` flags and reward terms come out
+    as torch tensors on the Warp device; nothing goes through host memory per step except up to three scalar
+    reads that decide on exceptional paths (non-finite actions, an unstable world, an episode that ended).
+    The joint targets are computed in float64 as on the numpy path, so both modes write the same float32
+    controls and step the same physics; observations and rewards are computed in float32 (Warp's dtype)
+    instead of float64. Resets run the numpy reset code on the host, with the same numpy RNG draws as the
+    numpy path, into `WarpSim.host_stage`, and upload the rows of the reset envs (`WarpSim.upload`);
+    tactile noise then comes from a `torch.Generator` on the device (other draws than numpy's).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
@@ -210,6 +232,9 @@ class VTDexEnv(VectorEnv):
             raise ValueError(f"action_ema must be in (0, 1] (1 = no smoothing), got {cfg.action_ema}")
         if cfg.substeps < 1 or not (0 < cfg.timestep <= 0.02):
             raise ValueError(f"need substeps >= 1 and 0 < timestep <= 0.02 s, got {cfg.substeps}, {cfg.timestep}")
+        self._check_array_backend(task, cfg)
+        self.array_backend = cfg.array_backend
+        self._device_mode = cfg.array_backend == "torch"
         self.num_envs = cfg.num_envs
         self.episode_length = int(task.episode_length)  # the task config's (Task.episode_length)
         self.policy_dt = cfg.timestep * cfg.substeps
@@ -228,20 +253,25 @@ class VTDexEnv(VectorEnv):
         _check_same_layout(self.object_models, objects, task.name)
         models = [self.object_models[k] for k in self.object_index]
         warp_options = {"nconmax": cfg.warp_nconmax, "njmax": cfg.warp_njmax} if cfg.backend == "warp" else {}
+        if self._device_mode:
+            warp_options["arrays"] = "torch"
         self.sim = make_sim(cfg.backend, models, nthread=cfg.nthread, outputs=tuple(task.sim_outputs),
                             device=cfg.device, **warp_options)
         self.model = self.object_models[0]
 
         self._resolve_hand()
         self.rng = np.random.default_rng(cfg.seed)
-        self.tactile_model = TactileModel(self.num_envs, NUM_PADS, cfg.tactile, rng=self.rng)
-        self.progress_buf = np.zeros(self.num_envs, dtype=np.int64)
-        self.success_buf = np.zeros(self.num_envs, dtype=bool)
-        self.episode_return = np.zeros(self.num_envs)
-        self.episode_progress_max = np.zeros(self.num_envs)
-        self.last_actions = np.zeros((self.num_envs, self.num_actions), dtype=np.float32)
+        self.tactile_model = TactileModel(self.num_envs, NUM_PADS, cfg.tactile, rng=self._tactile_rng(cfg.seed))
+        if self._device_mode:
+            self._init_device_buffers()
+        else:
+            self.progress_buf = np.zeros(self.num_envs, dtype=np.int64)
+            self.success_buf = np.zeros(self.num_envs, dtype=bool)
+            self.episode_return = np.zeros(self.num_envs)
+            self.episode_progress_max = np.zeros(self.num_envs)
+            self.last_actions = np.zeros((self.num_envs, self.num_actions), dtype=np.float32)
+            self._warnings = np.zeros(self.num_envs)
         self.unstable_resets = 0
-        self._warnings = np.zeros(self.num_envs)
         task.setup(self)
         self.sim.forward()
         self.privileged_dim = int(task.privileged(self).shape[1])
@@ -281,6 +311,62 @@ class VTDexEnv(VectorEnv):
         self._obs = None
         self._last_episode = None
 
+    # -- array backend ------------------------------------------------------------------------
+    @staticmethod
+    def _check_array_backend(task: Task, cfg: EnvConfig) -> None:
+        if cfg.array_backend not in ARRAY_BACKENDS:
+            raise ValueError(f"array_backend must be one of {ARRAY_BACKENDS}, got {cfg.array_backend!r}")
+        if cfg.array_backend == "numpy":
+            return
+        from .registry import available_tasks
+
+        able = [name for name, cls in available_tasks().items() if cfg.array_backend in cls.array_backends]
+        if cfg.backend != "warp":
+            raise ValueError(f"array_backend {cfg.array_backend!r} runs the task code on the warp back end's device "
+                             f"state; back end {cfg.backend!r} keeps its state in host numpy arrays: give "
+                             f"backend='warp' (tasks: {', '.join(able)}) or array_backend='numpy'")
+        if cfg.array_backend not in task.array_backends:
+            raise ValueError(f"task {task.name!r} runs with array_backend {' or '.join(map(repr, task.array_backends))} "
+                             f"only; {cfg.array_backend!r} works for task(s) {', '.join(able)} (backend 'warp')")
+        if cfg.camera is not None:
+            raise ValueError(f"array_backend {cfg.array_backend!r} has no camera observations yet (the renderer's "
+                             "frames would go through host memory): camera=None, or array_backend='numpy'")
+
+    def on_device(self, x, dtype=None):
+        """A constant of setup or reset (index array, per-env value) where the task code computes: with
+        array_backend "numpy" `np.asarray(x)` (`x` itself for an array); with "torch" a tensor on the sim's
+        device: integers int64, booleans bool, floating values in the state's dtype (float32), or `dtype`
+        (a torch dtype). A host -> device copy: not for per-step data."""
+        a = np.asarray(x)
+        if not self._device_mode:
+            return a
+        import torch
+
+        if dtype is None:
+            dtype = torch.bool if a.dtype == bool else torch.int64 if a.dtype.kind in "iu" else self.sim.qpos.dtype
+        return torch.as_tensor(a, device=self.sim.qpos.device).to(dtype)
+
+    def _tactile_rng(self, seed: int):
+        """The tactile noise source: the env's numpy Generator, or in "torch" mode (with noise) a
+        torch.Generator on the device seeded with `seed`."""
+        if not self._device_mode or self.cfg.tactile.noise_std <= 0:
+            return self.rng
+        import torch
+
+        return torch.Generator(device=self.sim.qpos.device).manual_seed(int(seed))
+
+    def _init_device_buffers(self) -> None:
+        import torch
+
+        n, dev = self.num_envs, self.sim.qpos.device
+        self.progress_buf = torch.zeros(n, dtype=torch.int64, device=dev)
+        self.success_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.episode_return = torch.zeros(n, dtype=torch.float64, device=dev)
+        self.episode_progress_max = torch.zeros(n, dtype=torch.float64, device=dev)
+        self.last_actions = torch.zeros((n, self.num_actions), dtype=torch.float32, device=dev)
+        self._warnings = torch.zeros(n, dtype=torch.float64, device=dev)
+        self.tactile_model.state = torch.zeros((n, NUM_PADS), dtype=torch.bool, device=dev)
+
     # -- model addresses --------------------------------------------------------------------
     def _resolve_hand(self) -> None:
         m = self.model
@@ -313,17 +399,29 @@ class VTDexEnv(VectorEnv):
             self.mocap_home[p] = (np.stack([b.pos for b in body])[self.object_index],
                                   np.stack([b.quat for b in body])[self.object_index])
         self.privileged_dim = None  # set after the first privileged() call below
+        # where the per-step code indexes and scales: the arrays above ("numpy") or device copies ("torch")
+        self._hand_qadr_d, self._hand_dadr_d = self.on_device(self.hand_qadr), self.on_device(self.hand_dadr)
+        self._hand_lo_d, self._hand_hi_d = self.on_device(self.hand_lo), self.on_device(self.hand_hi)
+        self._act_ids_d, self._touch_adr_d = self.on_device(self.act_ids), self.on_device(self.touch_adr)
+        self._tip_site_ids_d, self._object_index_d = self.on_device(self.tip_site_ids), self.on_device(self.object_index)
+        if self._device_mode:  # targets in float64, as on the numpy path: both write the same float32 controls
+            import torch
+
+            self._ctrl_lo_d = self.on_device(self.ctrl_lo, torch.float64)
+            self._ctrl_hi_d = self.on_device(self.ctrl_hi, torch.float64)
 
     # -- gymnasium API -------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-            self.tactile_model.rng = self.rng
+            self.tactile_model.rng = self._tactile_rng(seed)
         self._reset_envs(np.arange(self.num_envs))
         self._obs = self._observe()
         return self._copy_obs(self._obs), {}
 
     def step(self, actions):
+        if self._device_mode:
+            return self._step_device(actions)
         actions = self._check_actions(actions)
         self.last_actions[:] = actions
         targets = self.ctrl_lo + 0.5 * (actions + 1.0) * (self.ctrl_hi - self.ctrl_lo)
@@ -373,6 +471,64 @@ class VTDexEnv(VectorEnv):
         self._last_episode = info.get("episode")
         return self._copy_obs(obs), reward.astype(np.float32), terminated, truncated, info
 
+    def _step_device(self, actions):
+        """`step` with array_backend "torch": the same sequence on device tensors (see the class docstring)."""
+        actions = self._check_actions_device(actions)
+        self.last_actions[:] = actions
+        targets = self._ctrl_lo_d + 0.5 * (actions + 1.0) * (self._ctrl_hi_d - self._ctrl_lo_d)
+        ctrl = self.sim.ctrl
+        if self.cfg.action_ema < 1.0:
+            a = self.cfg.action_ema
+            targets = a * targets + (1.0 - a) * ctrl[:, self._act_ids_d].to(targets.dtype)
+        ctrl[:, self._act_ids_d] = targets.to(ctrl.dtype)
+        self.sim.step(self.cfg.substeps)
+        unstable = self._unstable_device()
+        self.progress_buf += 1
+
+        xp = namespace(unstable)
+        self.success_buf |= self.task.success(self) & ~unstable
+        terms = self.reward_terms()
+        reward = None
+        for value in terms.values():
+            reward = value if reward is None else reward + value
+        if reward is None:
+            reward = xp.zeros(self.num_envs, dtype=xp.float32, device=unstable.device)
+        reward = xp.where(unstable, 0.0, reward)
+        terminated = self.task.terminated(self) & ~unstable
+        truncated = (self.progress_buf >= self.episode_length) | unstable
+        self.episode_return += reward
+        self.episode_progress_max = xp.maximum(self.episode_progress_max, self.task.progress(self))
+
+        obs = self._observe()
+        done = terminated | truncated
+        info: dict[str, Any] = {
+            "reward_terms": terms,
+            "success": xp.asarray(self.success_buf, copy=True),
+            "unstable": unstable,
+            "unstable_resets": self.unstable_resets,
+        }
+        if bool(xp.any(done)):  # a scalar read; resets run on the host (class docstring)
+            rows = xp.reshape(xp.nonzero(done)[0], (-1,))
+            info["final_obs"] = self._copy_obs(obs)
+            info["_final_obs"] = xp.asarray(done, copy=True)
+            info["episode"] = {
+                "ids": rows,
+                "return": self.episode_return[rows],
+                "length": self.progress_buf[rows],
+                "success": self.success_buf[rows],
+                "progress_max": self.episode_progress_max[rows],
+                "object": self._object_index_d[rows],
+                "unstable": unstable[rows],
+            }
+            ids = rows.cpu().numpy()
+            self._reset_envs(ids)
+            fresh = self._observe(ids)
+            for key in obs:
+                obs[key][rows] = fresh[key]
+        self._obs = obs
+        self._last_episode = info.get("episode")
+        return self._copy_obs(obs), xp.astype(reward, xp.float32), terminated, truncated, info
+
     def reward_terms(self) -> dict[str, np.ndarray]:
         """Every reward term of the current state, scaled by ``task.config.reward_scales``, in that dict's order
         (the step reward is their sum; `step` also reports them as ``info["reward_terms"]``)."""
@@ -418,6 +574,46 @@ class VTDexEnv(VectorEnv):
                              "(check for a diverged network or NaN observations)")
         return np.clip(a, -1.0, 1.0)
 
+    def _check_actions_device(self, actions):
+        import torch
+
+        device = self.sim.qpos.device
+        if not isinstance(actions, torch.Tensor):
+            raise TypeError(f"{self.task.name}: array_backend 'torch' takes actions as a torch tensor on {device} "
+                            f"(torch.as_tensor(actions, device={str(device)!r})), got {type(actions).__name__}")
+        if actions.device != device:
+            raise ValueError(f"{self.task.name}: actions are on {actions.device}, the env's state on {device}")
+        expected = (self.num_envs, self.num_actions)
+        if tuple(actions.shape) != expected:
+            raise ValueError(f"{self.task.name}: actions must have shape {expected} (num_envs, num_actions), "
+                             f"got {tuple(actions.shape)}")
+        a = actions.to(torch.float64)
+        finite = torch.isfinite(a).all(dim=1)
+        if not bool(finite.all()):  # a scalar read per step
+            bad = np.flatnonzero(~finite.cpu().numpy())
+            raise ValueError(f"{self.task.name}: actions contain NaN or inf in env(s) {bad[:10].tolist()}; the "
+                             "policy produced non-finite outputs (check for a diverged network or NaN observations)")
+        return torch.clamp(a, -1.0, 1.0)
+
+    def _unstable_device(self):
+        """`_unstable` on device tensors: one scalar read per step; the rare reset of unstable worlds is device-side."""
+        qpos, qvel = self.sim.qpos, self.sim.qvel
+        xp = namespace(qpos)
+        counts = self.sim.warning_counts()
+        bad = ~xp.all(xp.isfinite(qpos), axis=1) | ~xp.all(xp.isfinite(qvel), axis=1)
+        bad = bad | xp.any(xp.abs(qvel) > MAX_QVEL, axis=1) | (counts > self._warnings) | self.sim.failed
+        if not bool(xp.any(bad)):
+            return bad
+        self._warnings = xp.astype(counts, xp.float64)
+        ids = np.flatnonzero(bad.cpu().numpy())
+        self.unstable_resets += len(ids)
+        warnings.warn(f"{self.task.name}: {len(ids)} unstable simulation(s) {ids[:10].tolist()} were reset (total "
+                      f"{self.unstable_resets}); if this repeats, lower the timestep (warp: or raise "
+                      "EnvConfig.warp_nconmax / warp_njmax)", RuntimeWarning, stacklevel=3)
+        self.sim.reset(ids)
+        self.sim.forward(ids)
+        return bad
+
     def _unstable(self) -> np.ndarray:
         qpos, qvel = self.sim.qpos, self.sim.qvel
         counts = self.sim.warning_counts()
@@ -441,12 +637,10 @@ class VTDexEnv(VectorEnv):
 
     def _reset_envs(self, ids: np.ndarray) -> None:
         ids = np.asarray(ids)
-        self.sim.reset(ids)
-        for prefix, mocap in self.mocap_ids.items():
-            pos, quat = self.mocap_home[prefix]
-            self.sim.mocap_pos[ids, mocap] = pos[ids]
-            self.sim.mocap_quat[ids, mocap] = quat[ids]
-        self.task.reset(self, ids)
+        if self._device_mode:
+            self._reset_envs_device(ids)
+            return
+        self._reset_sim_rows(ids)
         self.sim.forward(ids)
         self._warnings[ids] = self.sim.warning_counts()[ids]
         self.progress_buf[ids] = 0
@@ -455,6 +649,35 @@ class VTDexEnv(VectorEnv):
         self.episode_progress_max[ids] = 0.0
         self.last_actions[ids] = 0.0
         self.tactile_model.reset(ids)
+
+    def _reset_sim_rows(self, ids: np.ndarray) -> None:
+        """The sim state of a reset: model defaults, hand mounts at home, then the task's reset (numpy code)."""
+        self.sim.reset(ids)
+        for prefix, mocap in self.mocap_ids.items():
+            pos, quat = self.mocap_home[prefix]
+            self.sim.mocap_pos[ids, mocap] = pos[ids]
+            self.sim.mocap_quat[ids, mocap] = quat[ids]
+        self.task.reset(self, ids)
+
+    def _reset_envs_device(self, ids: np.ndarray) -> None:
+        """array_backend "torch": the numpy reset code writes the rows `ids` on the host (`WarpSim.host_stage`, the
+        numpy path's RNG draws), which are uploaded; then the forward and the buffers on the device."""
+        sim = self.sim
+        self.sim = sim.host_stage
+        try:
+            self._reset_sim_rows(ids)
+        finally:
+            self.sim = sim
+        sim.upload(ids)
+        sim.forward(ids)
+        rows = self.on_device(ids)
+        self._warnings[rows] = sim.warning_counts()[rows].to(self._warnings.dtype)
+        self.progress_buf[rows] = 0
+        self.success_buf[rows] = False
+        self.episode_return[rows] = 0.0
+        self.episode_progress_max[rows] = 0.0
+        self.last_actions[rows] = 0.0
+        self.tactile_model.reset(rows)
 
     def hand_state_reset(self, ids, q_interval: float, v_interval: float, signed: bool = False) -> None:
         """The benchmark's hand reset: q = interval * (lo + (hi - lo) * U), qdot = v_interval * U[-1, 1]."""
@@ -479,25 +702,30 @@ class VTDexEnv(VectorEnv):
             self.sim.mocap_pos[ids, mocap] += self.rng.uniform(-scale, scale, size=(len(ids), 3))
 
     def touch_forces(self) -> np.ndarray:
-        return self.sim["sensordata"][:, self.touch_adr]
+        return self.sim["sensordata"][:, self._touch_adr_d]
 
     def tip_positions(self) -> np.ndarray:
-        return self.sim["site_xpos"][:, self.tip_site_ids]
+        return self.sim["site_xpos"][:, self._tip_site_ids_d]
 
     def _observe(self, ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The observation groups (numpy arrays or, with array_backend "torch", device tensors; vtdexmanip.xp)."""
+        if ids is not None and self._device_mode:
+            ids = self.on_device(ids)
         sel = slice(None) if ids is None else ids
-        q = self.sim.qpos[sel][:, self.hand_qadr]
-        qd = self.sim.qvel[sel][:, self.hand_dadr]
-        unscaled = (2.0 * q - self.hand_hi - self.hand_lo) / (self.hand_hi - self.hand_lo)
-        proprio = np.clip(np.concatenate([unscaled, VEL_SCALE * qd], axis=1), -PROPRIO_CLIP, PROPRIO_CLIP)
+        q = self.sim.qpos[sel][:, self._hand_qadr_d]
+        qd = self.sim.qvel[sel][:, self._hand_dadr_d]
+        xp = namespace(q)
+        lo, hi = self._hand_lo_d, self._hand_hi_d
+        unscaled = (2.0 * q - hi - lo) / (hi - lo)
+        proprio = xp.clip(xp.concat([unscaled, VEL_SCALE * qd], axis=1), -PROPRIO_CLIP, PROPRIO_CLIP)
         force = self.touch_forces()
         bits = self.tactile_model.bits(force[sel], ids=ids)
         priv = self.task.privileged(self)[sel]
         out = {
-            "proprio": proprio.astype(np.float32),
-            "tactile": bits.astype(np.float32),
-            "tactile_force": force[sel].astype(np.float32),
-            "privileged": priv.astype(np.float32),
+            "proprio": xp.astype(proprio, xp.float32),
+            "tactile": xp.astype(bits, xp.float32),
+            "tactile_force": xp.astype(force[sel], xp.float32),
+            "privileged": xp.astype(priv, xp.float32),
         }
         if self.cfg.camera is not None:
             out["image"] = self.images(ids)
@@ -520,21 +748,29 @@ class VTDexEnv(VectorEnv):
 
     @staticmethod
     def _copy_obs(obs):
-        return {k: v.copy() for k, v in obs.items()}
+        return {k: v.copy() if isinstance(v, np.ndarray) else v.clone() for k, v in obs.items()}
 
     # -- state for exact resume -------------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
-        return {
+        """Everything `set_state` needs to resume exactly, as host (numpy) data in both array modes."""
+        h = _host_copy
+        state = {
             "sim": self.sim.get_state(),
-            "progress": self.progress_buf.copy(), "success": self.success_buf.copy(),
-            "episode_return": self.episode_return.copy(), "episode_progress_max": self.episode_progress_max.copy(),
-            "last_actions": self.last_actions.copy(), "tactile_state": self.tactile_model.state.copy(),
+            "progress": h(self.progress_buf), "success": h(self.success_buf),
+            "episode_return": h(self.episode_return), "episode_progress_max": h(self.episode_progress_max),
+            "last_actions": h(self.last_actions), "tactile_state": h(self.tactile_model.state),
             "rng": self.rng.bit_generator.state, "unstable_resets": self.unstable_resets,
-            "obs": self._copy_obs(self._obs) if self._obs is not None else None,
+            "obs": {k: h(v) for k, v in self._obs.items()} if self._obs is not None else None,
         }
+        if self._device_mode and not isinstance(self.tactile_model.rng, np.random.Generator):
+            state["tactile_rng"] = self.tactile_model.rng.get_state()
+        return state
 
     def set_state(self, state: dict[str, Any]) -> None:
         self.sim.set_state(state["sim"])
+        if self._device_mode:
+            self._set_state_device(state)
+            return
         self.progress_buf[:] = state["progress"]
         self.success_buf[:] = state["success"]
         self.episode_return[:] = state["episode_return"]
@@ -546,3 +782,28 @@ class VTDexEnv(VectorEnv):
         self._warnings = self.sim.warning_counts().astype(float)
         if state.get("obs") is not None:
             self._obs = self._copy_obs(state["obs"])
+
+    def _set_state_device(self, state: dict[str, Any]) -> None:
+        import torch
+
+        def load(dst, value):
+            dst.copy_(torch.as_tensor(np.asarray(value)))
+
+        load(self.progress_buf, state["progress"])
+        load(self.success_buf, state["success"])
+        load(self.episode_return, state["episode_return"])
+        load(self.episode_progress_max, state["episode_progress_max"])
+        load(self.last_actions, state["last_actions"])
+        load(self.tactile_model.state, state["tactile_state"])
+        self.rng.bit_generator.state = state["rng"]
+        if "tactile_rng" in state and isinstance(self.tactile_model.rng, torch.Generator):
+            self.tactile_model.rng.set_state(state["tactile_rng"])
+        self.unstable_resets = state["unstable_resets"]
+        self._warnings = self.sim.warning_counts().to(torch.float64)
+        if state.get("obs") is not None:
+            self._obs = {k: self.on_device(v, torch.as_tensor(np.asarray(v)).dtype) for k, v in state["obs"].items()}
+
+
+def _host_copy(x):
+    """A numpy copy of an array or tensor (`x.copy()` for numpy: the numpy path's get_state, unchanged)."""
+    return x.copy() if isinstance(x, np.ndarray) else x.detach().cpu().numpy().copy()

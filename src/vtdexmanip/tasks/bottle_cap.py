@@ -53,6 +53,7 @@ class BottleCapTask(Task):
     gym_id = "VTDex-BottleCap-v0"
     title = "BottleCap Turning"
     progress_label = "max cap angle (rad)"
+    array_backends = ("numpy", "torch")
 
     @classmethod
     def default_config(cls) -> BottleCapConfig:
@@ -109,9 +110,10 @@ class BottleCapTask(Task):
         m = env.model
         joint = m.joint("cap_hinge")
         self.cap_q, self.cap_d = int(joint.qposadr[0]), int(joint.dofadr[0])
-        self.gate_adr = np.array([m.sensor_adr[m.sensor(f"cap_contact_{p}").id] for p in PAD_NAMES])
+        self.gate_adr = env.on_device(np.array([m.sensor_adr[m.sensor(f"cap_contact_{p}").id] for p in PAD_NAMES]))
         self.cap_body = m.body("cap").id
-        self.cap_center_z = np.array([scene.TABLE_HEIGHT + env.objects[k].cap_center for k in env.object_index])
+        self.cap_center_z = env.on_device(np.array([scene.TABLE_HEIGHT + env.objects[k].cap_center
+                                                    for k in env.object_index]))
 
     # -- state access -------------------------------------------------------------------------------
     def cap_angle(self, env: VTDexEnv) -> np.ndarray:
@@ -149,14 +151,19 @@ class BottleCapTask(Task):
         return self.cap_angle(env) > self.config.terminate_angle
 
     def progress(self, env: VTDexEnv) -> np.ndarray:
-        return self.cap_angle(env).copy()
+        theta = self.cap_angle(env)
+        return namespace(theta).asarray(theta, copy=True)
 
     def privileged(self, env: VTDexEnv) -> np.ndarray:
+        """(N, 10): angle, scaled velocity, sin, cos, any pad on the cap, tip heights above the cap's centre
+        (numpy float64, or tensors in the state's dtype)."""
         theta, dtheta = self.cap_angle(env), self.cap_velocity(env)
         tips = env.tip_positions()
-        return np.concatenate([
-            theta[:, None], 0.2 * dtheta[:, None], np.sin(theta)[:, None], np.cos(theta)[:, None],
-            self.pads_on_cap(env).any(axis=1, keepdims=True).astype(np.float64),
+        xp = namespace(theta)
+        touching = xp.any(self.pads_on_cap(env), axis=1, keepdims=True)
+        return xp.concat([
+            theta[:, None], 0.2 * dtheta[:, None], xp.sin(theta)[:, None], xp.cos(theta)[:, None],
+            xp.astype(touching, theta.dtype if xp is not np else np.float64),
             tips[:, :, 2] - self.cap_center_z[:, None],
         ], axis=1)
 

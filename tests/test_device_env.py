@@ -1,0 +1,222 @@
+"""The device-resident env step (``EnvConfig(array_backend="torch")``, issue 13) against the numpy path.
+
+BottleCap on the warp back end (Warp's CPU device), four worlds with different bottles: a numpy-mode and a
+torch-mode env from the same seed take the same 20 policy steps. The torch mode computes the joint targets in
+float64 like the numpy mode, so both step the same physics and the state must agree within float32 round-off
+(measured: bit for bit); observations and rewards are computed in float32 on tensors and in float64 on numpy,
+so they agree within `TOL`. Episodes are cut to 8 steps and two worlds start past the success / termination
+angle, so that latching, termination, truncation and the autoreset path (numpy reset code on the host, rows
+uploaded) are compared too, and at step 13 a NaN velocity makes one world unstable in both. Every run
+prints the tolerances and the measured differences.
+
+The errors for a back end or task without torch support need no kernels and run in `make test`; the rest is
+marked `warp` (`make test-gpu-parity`; kernel compilation on the first run, cache in ~/.cache/warp).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
+from vtdexmanip.tasks.registry import make_task
+
+STEPS = 20
+NUM_ENVS = 4
+EPISODE = 8
+UNSTABLE_AT = 13
+TOL = {"state": 1e-5, "obs": 1e-5, "reward": 1e-5, "reward_term": 1e-5}
+"""float32 tolerances: state (qpos, qvel, ctrl, sensordata, site_xpos, mocap), observations, rewards, terms."""
+
+
+def test_torch_mode_errors_name_backend_and_task():
+    with pytest.raises(ValueError, match=r"back end 'cpu'.*backend='warp' \(tasks: bottle_cap\)"):
+        VTDexEnv(make_task("bottle_cap"), EnvConfig(num_envs=2, array_backend="torch"))
+    with pytest.raises(ValueError, match=r"task 'faucet' runs with array_backend 'numpy' only; 'torch' works for "
+                                         r"task\(s\) bottle_cap"):
+        VTDexEnv(make_task("faucet"), EnvConfig(num_envs=2, backend="warp", device="cpu", array_backend="torch"))
+    with pytest.raises(ValueError, match="no camera observations yet"):
+        VTDexEnv(make_task("bottle_cap"), EnvConfig(num_envs=2, backend="warp", device="cpu", camera="ego",
+                                                   array_backend="torch"))
+    with pytest.raises(ValueError, match="array_backend must be one of"):
+        VTDexEnv(make_task("bottle_cap"), EnvConfig(num_envs=2, array_backend="jax"))
+    assert make_task("bottle_cap").array_backends == ("numpy", "torch")
+    assert all(make_task(t).array_backends == ("numpy",)
+               for t in ("faucet", "lever", "table_reorient", "inhand_reorient", "handover"))
+
+
+def _actions(seed: int = 3) -> np.ndarray:
+    """A smooth random walk in [-1, 1] (float32: both modes get the same action values)."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-0.3, 0.3, (NUM_ENVS, 20))
+    out = []
+    for _ in range(STEPS):
+        x = np.clip(x + rng.normal(0.0, 0.15, x.shape), -1.0, 1.0)
+        out.append(x.astype(np.float32))
+    return np.stack(out)
+
+
+def _make(mode: str, action_ema: float = 1.0) -> VTDexEnv:
+    names = make_task("bottle_cap").object_names("seen")[:NUM_ENVS]
+    cfg = EnvConfig(num_envs=NUM_ENVS, objects=tuple(names), seed=0, nthread=1, backend="warp", device="cpu",
+                    array_backend=mode, action_ema=action_ema)
+    cfg.tactile.hysteresis = (0.005, 0.02)  # tactile state carried over time (and reset) on the device
+    return VTDexEnv(make_task("bottle_cap", overrides={"episode_length": EPISODE}), cfg)
+
+
+def _start(env: VTDexEnv, state: dict) -> None:
+    env.reset(seed=0)
+    env.set_state(state)
+
+
+def _np(x):
+    return x if isinstance(x, np.ndarray) else x.cpu().numpy()
+
+
+def _sim_state(env: VTDexEnv) -> dict[str, np.ndarray]:
+    sim = env.sim
+    out = {"qpos": sim.qpos, "qvel": sim.qvel, "ctrl": sim.ctrl, "sensordata": sim["sensordata"],
+           "site_xpos": sim["site_xpos"], "mocap_pos": sim.mocap_pos, "mocap_quat": sim.mocap_quat}
+    return {k: np.asarray(_np(v), dtype=np.float64) for k, v in out.items()}
+
+
+@pytest.mark.warp
+def test_torch_mode_matches_numpy_mode(capsys):
+    pytest.importorskip("mujoco_warp")
+    import torch
+
+    envs = {mode: _make(mode) for mode in ("numpy", "torch")}
+    ref, dev = envs["numpy"], envs["torch"]
+    ref.reset(seed=0)
+    # world 1 past the success angle (6 rad), world 2 past the termination angle (6.15 rad)
+    state = ref.get_state()
+    state["sim"]["qpos"][1, ref.task.cap_q] = 6.05
+    state["sim"]["qpos"][2, ref.task.cap_q] = 6.2
+    obs_n, _ = ref.reset(seed=0)
+    obs_t, _ = dev.reset(seed=0)
+    diff = {"reset_obs": max(float(np.abs(obs_n[k] - _np(obs_t[k])).max()) for k in obs_n)}
+    _start(ref, state)
+    _start(dev, state)
+
+    device = dev.sim.qpos.device
+    assert isinstance(dev.sim.qpos, torch.Tensor) and dev.sim.qpos.dtype == torch.float32
+    # one structure group: the task reads MuJoCo Warp's own arrays (zero-copy), no host mirror
+    assert dev.sim.ngroups == 1
+    assert dev.sim.qpos.data_ptr() == dev.sim.device_arrays("qpos")[0].ptr
+    assert dev.sim["site_xpos"].data_ptr() == dev.sim.device_arrays("site_xpos")[0].ptr
+
+    acts = _actions()
+    dstate = dobs = drew = 0.0
+    dterm: dict[str, float] = {}
+    bits_same = bits_total = 0
+    dones = successes = 0
+    unstable_seen = 0
+    for t in range(STEPS):
+        if t == UNSTABLE_AT:  # a NaN velocity in world 3: both modes must flag it, zero its reward and reset it
+            for env in (ref, dev):
+                env.sim.qvel[3, env.hand_dadr[0]] = float("nan")
+            with pytest.warns(RuntimeWarning, match="unstable simulation"):
+                on, rn, tn, trn, inf_n = ref.step(acts[t])
+            with pytest.warns(RuntimeWarning, match="unstable simulation"):
+                ot, rt, tt, trt, inf_t = dev.step(torch.as_tensor(acts[t], device=device))
+        else:
+            on, rn, tn, trn, inf_n = ref.step(acts[t])
+            ot, rt, tt, trt, inf_t = dev.step(torch.as_tensor(acts[t], device=device))
+        np.testing.assert_array_equal(inf_n["unstable"], _np(inf_t["unstable"]), err_msg=f"unstable, step {t}")
+        unstable_seen += int(inf_n["unstable"].sum())
+        for v in (*ot.values(), rt, tt, trt, inf_t["success"], inf_t["unstable"], *inf_t["reward_terms"].values()):
+            assert isinstance(v, torch.Tensor) and v.device == device
+        assert rt.dtype == torch.float32 and tt.dtype == torch.bool and trt.dtype == torch.bool
+        assert set(on) == set(ot) and all(ot[k].dtype == torch.float32 for k in ot)
+        sn, st = _sim_state(ref), _sim_state(dev)
+        dstate = max(dstate, max(float(np.abs(sn[k] - st[k]).max()) for k in sn))
+        dobs = max(dobs, max(float(np.abs(on[k] - _np(ot[k])).max()) for k in on if k != "tactile"))
+        bits_same += int((on["tactile"] == _np(ot["tactile"])).sum())
+        bits_total += on["tactile"].size
+        drew = max(drew, float(np.abs(rn - _np(rt)).max()))
+        assert inf_n["reward_terms"].keys() == inf_t["reward_terms"].keys()
+        for k, v in inf_n["reward_terms"].items():
+            dterm[k] = max(dterm.get(k, 0.0), float(np.abs(v - _np(inf_t["reward_terms"][k])).max()))
+        np.testing.assert_array_equal(tn, _np(tt), err_msg=f"terminated, step {t}")
+        np.testing.assert_array_equal(trn, _np(trt), err_msg=f"truncated, step {t}")
+        np.testing.assert_array_equal(inf_n["success"], _np(inf_t["success"]), err_msg=f"success, step {t}")
+        assert ("episode" in inf_n) == ("episode" in inf_t)
+        if "episode" in inf_n:
+            en, et = inf_n["episode"], inf_t["episode"]
+            np.testing.assert_array_equal(en["ids"], _np(et["ids"]))
+            np.testing.assert_array_equal(en["length"], _np(et["length"]))
+            np.testing.assert_array_equal(en["success"], _np(et["success"]))
+            np.testing.assert_array_equal(en["object"], _np(et["object"]))
+            np.testing.assert_allclose(en["return"], _np(et["return"]), atol=EPISODE * TOL["reward"], rtol=0)
+            for k in on:
+                np.testing.assert_allclose(inf_n["final_obs"][k], _np(inf_t["final_obs"][k]), atol=TOL["obs"], rtol=0)
+        dones += int((tn | trn).sum())
+        successes += int(inf_n["success"].sum())
+    assert unstable_seen == 1 and ref.unstable_resets == dev.unstable_resets == 1
+    result = {"state": dstate, "obs": dobs, "reset_obs": diff["reset_obs"], "reward": drew, "reward_terms": dterm,
+              "bits_agree": bits_same / bits_total, "dones": dones, "success_steps": successes}
+    with capsys.disabled():
+        print(f"\n[device env] bottle_cap warp cpu, {NUM_ENVS} bottles, {STEPS} steps; tolerances {json.dumps(TOL)}")
+        print(f"[device env] torch vs numpy mode: {json.dumps(result)}")
+    # the comparison covers latching, termination and autoresets: it would pass vacuously without them
+    assert successes > 0 and dones >= NUM_ENVS + 2, result
+    assert dstate <= TOL["state"] and dobs <= TOL["obs"] and diff["reset_obs"] <= TOL["obs"], result
+    assert drew <= TOL["reward"] and all(v <= TOL["reward_term"] for v in dterm.values()), result
+    assert bits_same == bits_total, result
+
+    # exact resume in torch mode: get_state (host data) and set_state replay the same steps
+    snap = dev.get_state()
+    first = [dev.step(torch.as_tensor(a, device=device)) for a in acts[:5]]
+    dev.set_state(snap)
+    again = [dev.step(torch.as_tensor(a, device=device)) for a in acts[:5]]
+    for (o1, r1, *_), (o2, r2, *_) in zip(first, again):
+        assert torch.equal(r1, r2) and all(torch.equal(o1[k], o2[k]) for k in o1)
+
+    with pytest.raises(TypeError, match="takes actions as a torch tensor"):
+        dev.step(acts[0])
+    bad = torch.as_tensor(acts[0], device=device).clone()
+    bad[2, 3] = float("nan")
+    with pytest.raises(ValueError, match=r"NaN or inf in env\(s\) \[2\]"):
+        dev.step(bad)
+    ref.close()
+    dev.close()
+
+
+@pytest.mark.warp
+def test_torch_mode_with_several_structure_groups(monkeypatch):
+    """Worlds split over two structure groups, not in order: the (N, ...) tensors are gathered from and
+    scattered to the groups' arrays on the device; the state must equal the numpy mode's as in one group.
+    (With joint-target smoothing, whose previous target is read back from the device's ctrl.)"""
+    pytest.importorskip("mujoco_warp")
+    import torch
+
+    from vtdexmanip.sim import warp_sim
+
+    original = warp_sim.structure_groups
+
+    def split(models, batchable):
+        groups, per_world, structural = original(models, batchable)
+        ids = np.concatenate(groups)
+        return [ids[0::2], ids[1::2]], per_world, structural
+
+    monkeypatch.setattr(warp_sim, "structure_groups", split)
+    envs = {mode: _make(mode, action_ema=0.5) for mode in ("numpy", "torch")}
+    ref, dev = envs["numpy"], envs["torch"]
+    assert dev.sim.ngroups == 2 and not dev.sim._dense
+    assert dev.sim.qpos.data_ptr() not in {a.ptr for a in dev.sim.device_arrays("qpos")}
+    obs_n, _ = ref.reset(seed=0)
+    obs_t, _ = dev.reset(seed=0)
+    acts = _actions(seed=5)[:10]
+    for a in acts:
+        on, rn, *_ = ref.step(a)
+        ot, rt, *_ = dev.step(torch.as_tensor(a))
+    sn, st = _sim_state(ref), _sim_state(dev)
+    for k in sn:
+        np.testing.assert_allclose(sn[k], st[k], atol=TOL["state"], rtol=0, err_msg=k)
+    for k in on:
+        np.testing.assert_allclose(on[k], _np(ot[k]), atol=TOL["obs"], rtol=0, err_msg=k)
+    np.testing.assert_allclose(rn, _np(rt), atol=TOL["reward"], rtol=0)
+    ref.close()
+    dev.close()

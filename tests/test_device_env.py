@@ -220,3 +220,40 @@ def test_torch_mode_with_several_structure_groups(monkeypatch):
     np.testing.assert_allclose(rn, _np(rt), atol=TOL["reward"], rtol=0)
     ref.close()
     dev.close()
+
+
+def test_gpu_stream_order_around_warp_launches():
+    """On a GPU the physics runs on Warp's stream and the task code on torch's: `_warp_after_torch` must make
+    Warp wait for the torch work before its launches and torch wait for Warp's after them (no GPU here: the
+    two libraries are stood in for by recorders of those calls)."""
+    from types import SimpleNamespace
+
+    from vtdexmanip.sim.warp_sim import WarpSim
+
+    calls = []
+
+    class Stream:
+        def __init__(self, name):
+            self.name = name
+
+        def wait_stream(self, other):
+            calls.append(f"{self.name} waits for {other.name}")
+
+    warp_stream = Stream("warp")
+    current = SimpleNamespace(cuda_stream=1234)
+    wp = SimpleNamespace(stream_from_torch=lambda s: calls.append("wrap") or Stream("torch"),
+                         get_stream=lambda device: warp_stream)
+    torch = SimpleNamespace(cuda=SimpleNamespace(current_stream=lambda device: current))
+    sim = WarpSim.__new__(WarpSim)  # only the fields `_warp_after_torch` reads
+    sim.wp, sim._torch, sim._tdevice, sim._torch_stream_cache = wp, torch, "cuda:0", (None, None)
+    sim.device = SimpleNamespace(is_cuda=True)
+    for _ in range(2):
+        with sim._warp_after_torch():
+            calls.append("launch")
+    assert calls == ["wrap", "warp waits for torch", "launch", "torch waits for warp",
+                     "warp waits for torch", "launch", "torch waits for warp"]  # the torch stream wrapped once
+    sim.device = SimpleNamespace(is_cuda=False)  # Warp's CPU device runs in order: nothing to wait for
+    calls.clear()
+    with sim._warp_after_torch():
+        calls.append("launch")
+    assert calls == ["launch"]

@@ -30,13 +30,16 @@ groups they are (N, ...) tensors that `step` / `forward` scatter into the groups
 from them after (device-side copies, no host round trip). Overflow flags are counted on the device
 (`warning_counts()`, `solver_limit_counts` and `failed` are device tensors; the per-step RuntimeWarning that
 names the overflowed buffer needs a host read and is left out: the env reports such worlds as unstable).
-`reset(ids)` writes each world's defaults from device copies. For reset code that is numpy (the tasks'
-resets), `host_stage` holds float64 host arrays of the same shapes in which the rows of the envs being reset
-are computed, and `upload(ids)` copies those rows to the device (host -> device, at resets only).
+`reset(ids)` writes each world's defaults from device copies. On a GPU, Warp's launches and the torch work
+around them are ordered on the device (stream waits both ways, no host synchronisation; not yet run on a
+GPU). For reset code that is numpy (the tasks' resets), `host_stage` holds float64 host arrays of the same
+shapes in which the rows of the envs being reset are computed, and `upload(ids)` copies those rows to the
+device (host -> device, at resets only).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 
 import mujoco
@@ -297,8 +300,9 @@ class WarpSim:
         """Advance every world by `nstep` substeps; sensors and kinematics describe the new state."""
         if self.arrays == "torch":
             self._scatter()
-            for g in self.groups:
-                g.step(nstep)
+            with self._warp_after_torch():
+                for g in self.groups:
+                    g.step(nstep)
             self._gather()
             self._count_overflow_device()
             return
@@ -313,9 +317,10 @@ class WarpSim:
         """Recompute derived fields and sensors from the state (all worlds: Warp launches per group)."""
         if self.arrays == "torch":
             self._scatter()
-            for g in self.groups:
-                if ids is None or not isinstance(ids, np.ndarray) or np.isin(g.ids, ids).any():
-                    g.forward()
+            with self._warp_after_torch():
+                for g in self.groups:
+                    if ids is None or not isinstance(ids, np.ndarray) or np.isin(g.ids, ids).any():
+                        g.forward()
             self._gather()
             return
         self._push_state()
@@ -405,6 +410,8 @@ class WarpSim:
 
         self._torch = torch
         self._tdevice = self.wp.device_to_torch(self.device)
+        self.wp.synchronize_device(self.device)  # put_data / the initial push ran on Warp's stream (setup only)
+        self._torch_stream_cache = (None, None)
         dense = len(self.groups) == 1 and np.array_equal(self.groups[0].ids, np.arange(self.nsim))
         self._dense = dense
         """One group holding worlds 0..N-1 in order: the task-facing tensors are the group's arrays themselves."""
@@ -433,6 +440,25 @@ class WarpSim:
             self._defaults["mocap_pos"] = torch.as_tensor(self._mocap_pos0, device=self._tdevice).to(d["mocap_pos"].dtype)
             self._defaults["mocap_quat"] = torch.as_tensor(self._mocap_quat0, device=self._tdevice).to(d["mocap_quat"].dtype)
         self._stage = HostStage(self)
+
+    @contextlib.contextmanager
+    def _warp_after_torch(self):
+        """("torch" mode) Warp's launches inside wait for the torch work issued before (the task's writes of
+        ctrl, uploads, scatters), and torch work issued after waits for them: stream-ordered on the device,
+        no host synchronisation (on Warp's CPU device everything runs in order anyway)."""
+        if not self.device.is_cuda:
+            yield
+            return
+        wp, torch = self.wp, self._torch
+        current = torch.cuda.current_stream(self._tdevice)
+        key, torch_stream = self._torch_stream_cache
+        if key != current.cuda_stream:
+            torch_stream = wp.stream_from_torch(current)
+            self._torch_stream_cache = (current.cuda_stream, torch_stream)
+        warp_stream = wp.get_stream(self.device)
+        warp_stream.wait_stream(torch_stream)
+        yield
+        torch_stream.wait_stream(warp_stream)
 
     def _scatter(self) -> None:
         """("torch" mode, several groups) the state the task may have written into the groups' arrays."""

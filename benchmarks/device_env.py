@@ -3,17 +3,17 @@
 Two comparisons, each in this one process and interleaved (A, B, A, B, ... so that load on shared cores hits
 both sides alike); medians over ``--rounds``:
 
-* ``warp``: BottleCap on the warp back end (``--device``, default Warp's CPU device), numpy mode (host
+* ``warp``: the task (``--task``, default BottleCap) on the warp back end (``--device``, default Warp's CPU device), numpy mode (host
   mirrors, numpy task code) against torch mode (task code on the device tensors). Actions are prepared
   outside the timing, as a float32 numpy array and as a tensor on the device; on a GPU the clock stops after
   the device has finished. A further pass per round times `sim.step` inside the env steps, which gives the
   time per policy step spent beyond the physics (``us_per_step_beyond_physics``; in numpy mode the host
   mirror copies are part of `sim.step`).
-* ``cpu``: the default path (cpu back end, numpy) of this tree against the same env class at git revision
+* ``cpu``: the default path (cpu back end, numpy) of this tree against the same env and task classes at git revision
   ``--baseline`` (its ``src/vtdexmanip`` exported with ``git archive`` and imported under another package
   name), to show that the torch mode left the numpy path's speed alone.
 
-    OMP_NUM_THREADS=1 python benchmarks/device_env.py [--device cpu] [--worlds 64] [--baseline 15b82e4]
+    OMP_NUM_THREADS=1 python benchmarks/device_env.py [--task bottle_cap] [--device cpu] [--worlds 64] [--baseline 15b82e4]
 
 Prints one JSON object (with the load average: on a busy machine only the ratios are meaningful).
 """
@@ -106,7 +106,7 @@ def warp_modes(args) -> dict:
     for mode in ("numpy", "torch"):
         cfg = EnvConfig(num_envs=args.worlds, seed=0, nthread=args.nthread, backend="warp", device=device,
                         array_backend=mode)
-        envs[mode] = VTDexEnv(make_task("bottle_cap"), cfg)
+        envs[mode] = VTDexEnv(make_task(args.task), cfg)
         envs[mode].reset(seed=0)
     acts = _actions(args.worlds, envs["numpy"].num_actions, args.steps + 1)
     tdev = envs["torch"].sim.qpos.device
@@ -124,7 +124,7 @@ def warp_modes(args) -> dict:
         for mode in beyond:
             env, a, _s = runs[f"{mode}_mode"]
             beyond[mode].append(beyond_physics_us(env, a, sync))
-    out = {"task": "bottle_cap", "device": device, "worlds": args.worlds, "groups": envs["torch"].sim.ngroups,
+    out = {"task": args.task, "device": device, "worlds": args.worlds, "groups": envs["torch"].sim.ngroups,
            "steps": args.steps, "env_steps_per_s": res,
            "torch_over_numpy": res["torch_mode"]["median"] / res["numpy_mode"]["median"],
            "us_per_step_beyond_physics": {k: round(statistics.median(v), 1) for k, v in beyond.items()}}
@@ -148,9 +148,11 @@ def baseline_package(rev: str, dest: Path) -> str:
 def cpu_path(args, tmp: Path) -> dict:
     name = baseline_package(args.baseline, tmp)
     old_base = importlib.import_module(f"{name}.tasks.base")
-    old_task = importlib.import_module(f"{name}.tasks.bottle_cap").BottleCapTask  # not its registry: absolute names
+    task = make_task(args.task)
+    module = type(task).__module__.rsplit(".", 1)[1]  # not the baseline's registry: it imports absolute names
+    old_task = getattr(importlib.import_module(f"{name}.tasks.{module}"), type(task).__name__)
     cfg = dict(num_envs=args.cpu_envs, seed=0, nthread=args.nthread)
-    new = VTDexEnv(make_task("bottle_cap"), EnvConfig(**cfg))
+    new = VTDexEnv(task, EnvConfig(**cfg))
     old = old_base.VTDexEnv(old_task(), old_base.EnvConfig(**cfg))
     for env in (new, old):
         env.reset(seed=0)
@@ -158,7 +160,7 @@ def cpu_path(args, tmp: Path) -> dict:
     # same code path, same results: both envs must still agree bit for bit after the timed steps
     res = interleaved({"this_tree": (new, acts, lambda: None), "baseline": (old, acts, lambda: None)}, args.rounds)
     same = np.array_equal(new.sim.qpos, old.sim.qpos) and np.array_equal(new.sim["sensordata"], old.sim["sensordata"])
-    out = {"task": "bottle_cap", "backend": "cpu", "envs": args.cpu_envs, "steps": args.cpu_steps,
+    out = {"task": args.task, "backend": "cpu", "envs": args.cpu_envs, "steps": args.cpu_steps,
            "baseline": args.baseline, "env_steps_per_s": res, "state_bit_identical": bool(same),
            "this_over_baseline": res["this_tree"]["median"] / res["baseline"]["median"]}
     new.close()
@@ -168,6 +170,7 @@ def cpu_path(args, tmp: Path) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default="bottle_cap", help="registry name of the task (every task has a torch mode)")
     p.add_argument("--device", default="cpu", help="Warp device of the warp comparison (cpu, cuda:0)")
     p.add_argument("--worlds", type=int, default=64)
     p.add_argument("--steps", type=int, default=30, help="timed policy steps per warp measurement")

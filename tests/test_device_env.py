@@ -1,12 +1,13 @@
 """The device-resident env step (``EnvConfig(array_backend="torch")``, issue 13) against the numpy path.
 
-BottleCap on the warp back end (Warp's CPU device), four worlds with different bottles: a numpy-mode and a
+Every task on the warp back end (Warp's CPU device), four worlds with different objects: a numpy-mode and a
 torch-mode env from the same seed take the same 20 policy steps. The torch mode computes the joint targets in
 float64 like the numpy mode, so both step the same physics and the state must agree within float32 round-off
 (measured: bit for bit); observations and rewards are computed in float32 on tensors and in float64 on numpy,
-so they agree within `TOL`. Episodes are cut to 8 steps and two worlds start past the success / termination
-angle, so that latching, termination, truncation and the autoreset path (numpy reset code on the host, rows
-uploaded) are compared too, and at step 13 a NaN velocity makes one world unstable in both. Every run
+so they agree within `TOL`. Episodes are cut to 8 steps and two worlds start at the task's success and its
+failure / termination condition (`EDGES`: world 1 succeeds and world 2 is terminated on the first step, checked),
+so that latching, termination, truncation and the autoreset path (numpy reset code on the host, rows uploaded)
+are compared too, and at step 13 a NaN velocity makes one world unstable in both. Every run
 prints the tolerances and the measured differences.
 
 The errors for a back end or task without torch support need no kernels and run in `make test`; the rest is
@@ -29,28 +30,69 @@ EPISODE = 8
 UNSTABLE_AT = 13
 TOL = {"state": 1e-5, "obs": 1e-5, "reward": 1e-5, "reward_term": 1e-5}
 """float32 tolerances: state (qpos, qvel, ctrl, sensordata, site_xpos, mocap), observations, rewards, terms."""
+TASKS = ("bottle_cap", "faucet", "lever", "table_reorient", "inhand_reorient", "handover")
+
+
+def _edge_bottle_cap(task, sim):  # past the success angle (6 rad); past the termination angle (6.15 rad)
+    sim["qpos"][1, task.cap_q] = 6.05
+    sim["qpos"][2, task.cap_q] = 6.2
+
+
+def _edge_faucet(task, sim):  # the same angles on the handle
+    sim["qpos"][1, task.handle_q] = 6.05
+    sim["qpos"][2, task.handle_q] = 6.2
+
+
+def _edge_lever(task, sim):  # past the success position (0.15 m); past the reset position (0.17 m)
+    sim["qpos"][1, task.slide_q] = 0.16
+    sim["qpos"][2, task.slide_q] = 0.18
+
+
+def _edge_table_reorient(task, sim):  # the object at its goal orientation; slid 6 cm away (>= 5 cm)
+    q = task.obj_q
+    sim["qpos"][1, q + 3:q + 7] = sim["mocap_quat"][1, task.goal_mocap]
+    sim["qpos"][2, q:q + 2] += 0.06
+
+
+def _edge_inhand_reorient(task, sim):  # psi already 3.05 rad (> 3); the object below the drop height
+    sim["mocap_pos"][1, task.track_mocap, 0] = 3.05
+    sim["qpos"][2, task.obj_q + 2] = task.drop_z - 0.01
+
+
+def _edge_handover(task, sim):  # the object at the goal position (success, latched); below the palms (fallen)
+    sim["qpos"][1, task.obj_q:task.obj_q + 3] = task.goal_pos[1]
+    sim["qpos"][2, task.obj_q + 2] = task.fall_z - 0.01
+
+
+EDGES = {name: globals()[f"_edge_{name}"] for name in TASKS}
+"""Per task: edit a sim state (get_state()["sim"]) so that world 1 succeeds and world 2 is terminated."""
 
 
 def test_torch_mode_errors_name_backend_and_task():
-    with pytest.raises(ValueError, match=r"back end 'cpu'.*backend='warp' \(tasks: bottle_cap\)"):
+    from vtdexmanip.tasks.faucet import FaucetTask
+
+    able = ", ".join(TASKS)
+    with pytest.raises(ValueError, match=rf"back end 'cpu'.*backend='warp' \(tasks: {able}\)"):
         VTDexEnv(make_task("bottle_cap"), EnvConfig(num_envs=2, array_backend="torch"))
-    with pytest.raises(ValueError, match=r"task 'faucet' runs with array_backend 'numpy' only; 'torch' works for "
-                                         r"task\(s\) bottle_cap"):
-        VTDexEnv(make_task("faucet"), EnvConfig(num_envs=2, backend="warp", device="cpu", array_backend="torch"))
+
+    class NumpyOnlyFaucet(FaucetTask):  # a task that does not declare torch support (every built-in one does)
+        array_backends = ("numpy",)
+
+    with pytest.raises(ValueError, match=rf"task 'faucet' runs with array_backend 'numpy' only; 'torch' works for "
+                                         rf"task\(s\) {able}"):
+        VTDexEnv(NumpyOnlyFaucet(), EnvConfig(num_envs=2, backend="warp", device="cpu", array_backend="torch"))
     with pytest.raises(ValueError, match="no camera observations yet"):
         VTDexEnv(make_task("bottle_cap"), EnvConfig(num_envs=2, backend="warp", device="cpu", camera="ego",
                                                    array_backend="torch"))
     with pytest.raises(ValueError, match="array_backend must be one of"):
         VTDexEnv(make_task("bottle_cap"), EnvConfig(num_envs=2, array_backend="jax"))
-    assert make_task("bottle_cap").array_backends == ("numpy", "torch")
-    assert all(make_task(t).array_backends == ("numpy",)
-               for t in ("faucet", "lever", "table_reorient", "inhand_reorient", "handover"))
+    assert all(make_task(t).array_backends == ("numpy", "torch") for t in TASKS)
 
 
-def _actions(seed: int = 3) -> np.ndarray:
+def _actions(seed: int = 3, num_actions: int = 20) -> np.ndarray:
     """A smooth random walk in [-1, 1] (float32: both modes get the same action values)."""
     rng = np.random.default_rng(seed)
-    x = rng.uniform(-0.3, 0.3, (NUM_ENVS, 20))
+    x = rng.uniform(-0.3, 0.3, (NUM_ENVS, num_actions))
     out = []
     for _ in range(STEPS):
         x = np.clip(x + rng.normal(0.0, 0.15, x.shape), -1.0, 1.0)
@@ -58,12 +100,12 @@ def _actions(seed: int = 3) -> np.ndarray:
     return np.stack(out)
 
 
-def _make(mode: str, action_ema: float = 1.0) -> VTDexEnv:
-    names = make_task("bottle_cap").object_names("seen")[:NUM_ENVS]
+def _make(mode: str, action_ema: float = 1.0, task: str = "bottle_cap") -> VTDexEnv:
+    names = make_task(task).object_names("seen")[:NUM_ENVS]
     cfg = EnvConfig(num_envs=NUM_ENVS, objects=tuple(names), seed=0, nthread=1, backend="warp", device="cpu",
                     array_backend=mode, action_ema=action_ema)
     cfg.tactile.hysteresis = (0.005, 0.02)  # tactile state carried over time (and reset) on the device
-    return VTDexEnv(make_task("bottle_cap", overrides={"episode_length": EPISODE}), cfg)
+    return VTDexEnv(make_task(task, overrides={"episode_length": EPISODE}), cfg)
 
 
 def _start(env: VTDexEnv, state: dict) -> None:
@@ -83,17 +125,16 @@ def _sim_state(env: VTDexEnv) -> dict[str, np.ndarray]:
 
 
 @pytest.mark.warp
-def test_torch_mode_matches_numpy_mode(capsys):
+@pytest.mark.parametrize("task", TASKS)
+def test_torch_mode_matches_numpy_mode(task, capsys):
     pytest.importorskip("mujoco_warp")
     import torch
 
-    envs = {mode: _make(mode) for mode in ("numpy", "torch")}
+    envs = {mode: _make(mode, task=task) for mode in ("numpy", "torch")}
     ref, dev = envs["numpy"], envs["torch"]
     ref.reset(seed=0)
-    # world 1 past the success angle (6 rad), world 2 past the termination angle (6.15 rad)
     state = ref.get_state()
-    state["sim"]["qpos"][1, ref.task.cap_q] = 6.05
-    state["sim"]["qpos"][2, ref.task.cap_q] = 6.2
+    EDGES[task](ref.task, state["sim"])  # world 1 at its success condition, world 2 at its termination condition
     obs_n, _ = ref.reset(seed=0)
     obs_t, _ = dev.reset(seed=0)
     diff = {"reset_obs": max(float(np.abs(obs_n[k] - _np(obs_t[k])).max()) for k in obs_n)}
@@ -102,12 +143,18 @@ def test_torch_mode_matches_numpy_mode(capsys):
 
     device = dev.sim.qpos.device
     assert isinstance(dev.sim.qpos, torch.Tensor) and dev.sim.qpos.dtype == torch.float32
-    # one structure group: the task reads MuJoCo Warp's own arrays (zero-copy), no host mirror
-    assert dev.sim.ngroups == 1
-    assert dev.sim.qpos.data_ptr() == dev.sim.device_arrays("qpos")[0].ptr
-    assert dev.sim["site_xpos"].data_ptr() == dev.sim.device_arrays("site_xpos")[0].ptr
+    # one structure group (BottleCap: the 4 bottles batch into one MuJoCo Warp model): the task reads MuJoCo
+    # Warp's own arrays (zero-copy), no host mirror; several (the other tasks' first 4 objects differ in
+    # structure: 2-4 groups): (N, ...) tensors gathered from / scattered to the groups' arrays on the device
+    groups = dev.sim.ngroups
+    assert (groups == 1) == (task == "bottle_cap") == dev.sim._dense, groups
+    if groups == 1:
+        assert dev.sim.qpos.data_ptr() == dev.sim.device_arrays("qpos")[0].ptr
+        assert dev.sim["site_xpos"].data_ptr() == dev.sim.device_arrays("site_xpos")[0].ptr
+    else:
+        assert dev.sim.qpos.data_ptr() not in {a.ptr for a in dev.sim.device_arrays("qpos")}
 
-    acts = _actions()
+    acts = _actions(num_actions=ref.num_actions)
     dstate = dobs = drew = 0.0
     dterm: dict[str, float] = {}
     bits_same = bits_total = 0
@@ -142,6 +189,8 @@ def test_torch_mode_matches_numpy_mode(capsys):
         np.testing.assert_array_equal(tn, _np(tt), err_msg=f"terminated, step {t}")
         np.testing.assert_array_equal(trn, _np(trt), err_msg=f"truncated, step {t}")
         np.testing.assert_array_equal(inf_n["success"], _np(inf_t["success"]), err_msg=f"success, step {t}")
+        if t == 0:  # the edge worlds did reach their conditions (in both modes: the flags are equal)
+            assert inf_n["success"][1] and tn[2], (inf_n["success"], tn)
         assert ("episode" in inf_n) == ("episode" in inf_t)
         if "episode" in inf_n:
             en, et = inf_n["episode"], inf_t["episode"]
@@ -156,9 +205,9 @@ def test_torch_mode_matches_numpy_mode(capsys):
         successes += int(inf_n["success"].sum())
     assert unstable_seen == 1 and ref.unstable_resets == dev.unstable_resets == 1
     result = {"state": dstate, "obs": dobs, "reset_obs": diff["reset_obs"], "reward": drew, "reward_terms": dterm,
-              "bits_agree": bits_same / bits_total, "dones": dones, "success_steps": successes}
+              "bits_agree": bits_same / bits_total, "dones": dones, "success_steps": successes, "groups": groups}
     with capsys.disabled():
-        print(f"\n[device env] bottle_cap warp cpu, {NUM_ENVS} bottles, {STEPS} steps; tolerances {json.dumps(TOL)}")
+        print(f"\n[device env] {task} warp cpu, {NUM_ENVS} objects, {STEPS} steps; tolerances {json.dumps(TOL)}")
         print(f"[device env] torch vs numpy mode: {json.dumps(result)}")
     # the comparison covers latching, termination and autoresets: it would pass vacuously without them
     assert successes > 0 and dones >= NUM_ENVS + 2, result

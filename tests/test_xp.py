@@ -10,7 +10,7 @@ from array_api_compat import torch as compat_torch
 from vtdexmanip import tactile
 from vtdexmanip.sim import quat
 from vtdexmanip.tactile import TactileConfig, TactileModel
-from vtdexmanip.tasks import base, bottle_cap, common, faucet, table_reorient
+from vtdexmanip.tasks import base, bottle_cap, common, faucet, handover, inhand_reorient, lever, table_reorient
 from vtdexmanip.xp import asarray_like, float_array, namespace
 
 N = 64
@@ -46,6 +46,16 @@ def _cases():
         ("bottle_cap.velocity_term", lambda v, pads: bottle_cap.velocity_term(v, pads, 10.0, True),
          lambda r: (r.normal(0, 8, size=N), r.random((N, 20)) > 0.97)),
         ("faucet.velocity_term", lambda v: faucet.velocity_term(v, 10.0), lambda r: (r.normal(0, 12, size=N),)),
+        ("fingertip_distance", lever.fingertip_distance, lambda r: (r.normal(size=(N, 5, 3)), r.normal(size=(N, 3)))),
+        ("up_term", lambda s, ds, d: lever.up_term(s, ds, d, 1.5, 2.0),
+         lambda r: (r.uniform(0, 0.2, N), r.normal(0, 0.1, N), r.uniform(0.5, 2.5, N))),
+        ("proximity_term", lambda d: lever.proximity_term(d, 10.0), lambda r: (r.uniform(0, 1, N),)),
+        ("twist_angle", inhand_reorient.twist_angle, lambda r: (_unit_quats(r),)),
+        ("wrap_angle", inhand_reorient.wrap_angle, lambda r: (r.uniform(-12, 12, N),)),
+        ("yaw_term.signed", lambda p: inhand_reorient.yaw_term(p, "signed"), lambda r: (r.uniform(-6, 6, N),)),
+        ("yaw_term.abs", lambda p: inhand_reorient.yaw_term(p, "abs"), lambda r: (r.uniform(-6, 6, N),)),
+        ("goal_distance", handover.goal_distance, lambda r: (r.normal(size=(N, 3)), r.normal(size=(N, 3)))),
+        ("goal_reward", handover.goal_reward, lambda r: (r.uniform(0, 1, N), r.uniform(0, 3.2, N))),
     ]
 
 

@@ -53,7 +53,8 @@ def world_angular_velocity(q: np.ndarray, qvel_rot: np.ndarray) -> np.ndarray:
 
 
 class FreeObjectState:
-    """State accessors of a task whose object sits on a free joint (``obj_q`` / ``obj_d`` addresses, ``goal_pos``)."""
+    """State accessors of a task whose object sits on a free joint (``obj_q`` / ``obj_d`` addresses, ``goal_pos``);
+    numpy arrays or, with array_backend "torch", tensors on the sim's device (vtdexmanip.xp)."""
 
     def object_pos(self, env: VTDexEnv) -> np.ndarray:
         return env.sim.qpos[:, self.obj_q:self.obj_q + 3]
@@ -69,7 +70,8 @@ class FreeObjectState:
         return world_angular_velocity(self.object_quat(env), env.sim.qvel[:, self.obj_d + 3:self.obj_d + 6])
 
     def xy_distance(self, env: VTDexEnv) -> np.ndarray:
-        return np.linalg.norm(self.object_pos(env)[:, :2] - self.goal_pos[:, :2], axis=1)
+        d = self.object_pos(env)[:, :2] - self.goal_pos[:, :2]
+        return namespace(d).linalg.vector_norm(d, axis=1)  # numpy: np.linalg.norm(d, axis=1) itself
 
 
 # -- reward terms used by more than one task --------------------------------------------------------------

@@ -99,6 +99,7 @@ class FaucetTask(Task):
     gym_id = "VTDex-Faucet-v0"
     title = "Faucet Screwing"
     progress_label = "max handle angle (rad)"
+    array_backends = ("numpy", "torch")
 
     @classmethod
     def default_config(cls) -> FaucetConfig:
@@ -211,11 +212,13 @@ class FaucetTask(Task):
         m = env.model
         joint = m.joint("handle_hinge")
         self.handle_q, self.handle_d = int(joint.qposadr[0]), int(joint.dofadr[0])
-        self.contact_adr = np.array([m.sensor_adr[m.sensor(f"handle_contact_{p}").id] for p in PAD_NAMES])
+        self.contact_adr = env.on_device(np.array([m.sensor_adr[m.sensor(f"handle_contact_{p}").id]
+                                                   for p in PAD_NAMES]))
         self.grip_site = m.site("handle_grip").id
         self.palm_body = m.body(hand_names(env.task.tactile_hand)["palm"]).id
         self.mount_home = mount_homes(env)
-        self.grip_z = np.array([scene.TABLE_HEIGHT + env.objects[k].grip_height for k in env.object_index])
+        self.grip_z = env.on_device(np.array([scene.TABLE_HEIGHT + env.objects[k].grip_height
+                                              for k in env.object_index]))
 
     # -- state access -------------------------------------------------------------------------------
     def handle_angle(self, env: VTDexEnv) -> np.ndarray:
@@ -257,20 +260,24 @@ class FaucetTask(Task):
         return self.handle_angle(env) > self.config.terminate_angle
 
     def progress(self, env: VTDexEnv) -> np.ndarray:
-        return self.handle_angle(env).copy()
+        theta = self.handle_angle(env)
+        return namespace(theta).asarray(theta, copy=True)
 
     def privileged(self, env: VTDexEnv) -> np.ndarray:
-        """theta, 0.2 dtheta, sin, cos, touching, grip point in the palm frame (3), tips - grip point (15)."""
+        """theta, 0.2 dtheta, sin, cos, touching, grip point in the palm frame (3), tips - grip point (15)
+        (numpy float64, or tensors in the state's dtype)."""
         theta, dtheta = self.handle_angle(env), self.handle_velocity(env)
         grip = self.grip_position(env)
         palm_pos = env.sim["xpos"][:, self.palm_body]
         palm_quat = env.sim["xquat"][:, self.palm_body]
         tips = env.tip_positions()
-        return np.concatenate([
-            theta[:, None], 0.2 * dtheta[:, None], np.sin(theta)[:, None], np.cos(theta)[:, None],
-            self.pads_on_handle(env).any(axis=1, keepdims=True).astype(np.float64),
+        xp = namespace(theta)
+        touching = xp.any(self.pads_on_handle(env), axis=1, keepdims=True)
+        return xp.concat([
+            theta[:, None], 0.2 * dtheta[:, None], xp.sin(theta)[:, None], xp.cos(theta)[:, None],
+            xp.astype(touching, theta.dtype if xp is not np else np.float64),
             quat_rotate_inverse(palm_quat, grip - palm_pos),
-            (tips - grip[:, None, :]).reshape(env.num_envs, -1),
+            xp.reshape(tips - grip[:, None, :], (env.num_envs, -1)),
         ], axis=1)
 
 

@@ -22,6 +22,7 @@ from ..sim.hand import FINGERTIP_BODIES, attach_hand, hand_names
 from ..sim.objects.handover import (NUM_SLOTS, SEEN_OBJECTS, UNSEEN_OBJECTS, HandoverObject, handover_objects,
                                     part_geom_kwargs)
 from ..sim.quat import quat_conj, quat_mul, rotation_distance
+from ..xp import namespace
 from .base import EnvConfig, Task, VTDexEnv
 
 GIVER, RECEIVER = "giver/", "receiver/"
@@ -92,13 +93,16 @@ def random_xy_quat(rng: np.random.Generator, n: int) -> np.ndarray:
 
 # -- reward terms ----------------------------------------------------------------------------------------
 def goal_distance(p_obj: np.ndarray, p_goal: np.ndarray) -> np.ndarray:
-    return np.linalg.norm(np.asarray(p_goal) - np.asarray(p_obj), axis=-1)
+    """|p_goal - p_obj| over the last axis (numpy arrays or torch tensors, vtdexmanip.xp)."""
+    xp = namespace(p_obj, p_goal)
+    return xp.linalg.vector_norm(xp.asarray(p_goal) - xp.asarray(p_obj), axis=-1)
 
 
 def goal_reward(dist: np.ndarray, rot_dist: np.ndarray, dist_scale: float = 50.0, rot_scale: float = 1.0,
                 temperature: float = 0.2) -> np.ndarray:
     """exp(-temperature * (dist_scale * dist + rot_scale * rot_dist)); 1 exactly at the goal pose."""
-    return np.exp(-temperature * (dist_scale * np.asarray(dist) + rot_scale * np.asarray(rot_dist)))
+    xp = namespace(dist, rot_dist)
+    return xp.exp(-temperature * (dist_scale * xp.asarray(dist) + rot_scale * xp.asarray(rot_dist)))
 
 
 # -- scene helpers -----------------------------------------------------------------------------------------
@@ -156,6 +160,7 @@ class HandoverTask(Task):
     tactile_hand = RECEIVER
     actor_privileged = True
     progress_label = "fraction of the start-goal distance covered"
+    array_backends = ("numpy", "torch")
 
     @classmethod
     def default_config(cls) -> HandoverConfig:
@@ -298,7 +303,14 @@ class HandoverTask(Task):
         self.qfrc_actuator = env.sim["qfrc_actuator"]
         self.start_pos = np.array([self.start_position(o) for o in env.objects])[env.object_index]
         self.goal_pos = np.array([self.goal_position(o) for o in env.objects])[env.object_index]
+        """(N, 3) host array: the reset code's goal positions."""
         self.nominal_distance = goal_distance(self.start_pos, self.goal_pos)
+        # where the per-step code indexes and compares: these arrays ("numpy") or device copies ("torch")
+        self._goal_pos_d, self._nominal_distance_d = env.on_device(self.goal_pos), env.on_device(self.nominal_distance)
+        self._tip_bodies_d = [env.on_device(self.tip_bodies[h]) for h in range(len(HANDS))]
+        self._tip_vel_idx_d = [[env.on_device(self.tip_vel_adr[h, :, k, None] + np.arange(3)) for k in (0, 1)]
+                               for h in range(len(HANDS))]  # (5, 3) sensordata columns of each tip's lin / ang vel
+        self._obj_vel_idx_d = [env.on_device(adr + np.arange(3)) for adr in self.obj_vel_adr]
         self.fall_z = self.palm_surface_z - self.config.fall_margin
         n = len(HANDS)
         self.hand_slices = [slice(i * len(env.hand_qadr) // n, (i + 1) * len(env.hand_qadr) // n) for i in range(n)]
@@ -315,7 +327,7 @@ class HandoverTask(Task):
         return env.sim.mocap_quat[:, self.goal_mocap]
 
     def goal_dist(self, env: VTDexEnv) -> np.ndarray:
-        return goal_distance(self.object_pos(env), self.goal_pos)
+        return goal_distance(self.object_pos(env), self._goal_pos_d)
 
     def hand_touch(self, env: VTDexEnv, prefix: str) -> np.ndarray:
         """(N, 20) touch forces of either hand's pads (the tactile group holds only the receiver's)."""
@@ -352,27 +364,35 @@ class HandoverTask(Task):
         return self.object_pos(env)[:, 2] < self.fall_z
 
     def progress(self, env: VTDexEnv) -> np.ndarray:
-        return np.clip(1.0 - self.goal_dist(env) / self.nominal_distance, 0.0, 1.0)
+        d = self.goal_dist(env)
+        return namespace(d).clip(1.0 - d / self._nominal_distance_d, 0.0, 1.0)
 
     def privileged(self, env: VTDexEnv) -> np.ndarray:
+        """The original's 338-value actor state, clipped to [-5, 5] (numpy float64, or tensors in the state's
+        dtype): per hand joint positions (scaled), velocities, 10 x actuator forces, the five fingertips' pose
+        and velocities, last actions; then the object's pose and velocities, the goal and their rotation."""
         sim, data = env.sim, env.sim["sensordata"]
-        q, qd = sim.qpos[:, env.hand_qadr], sim.qvel[:, env.hand_dadr]
-        unscaled = (2.0 * q - env.hand_hi - env.hand_lo) / (env.hand_hi - env.hand_lo)
-        force = 10.0 * self.qfrc_actuator[:, env.hand_dadr]
+        lo, hi = env._hand_lo_d, env._hand_hi_d
+        q, qd = sim.qpos[:, env._hand_qadr_d], sim.qvel[:, env._hand_dadr_d]
+        xp = namespace(q)
+        unscaled = (2.0 * q - hi - lo) / (hi - lo)
+        force = 10.0 * self.qfrc_actuator[:, env._hand_dadr_d]
         parts = []
         for h in range(len(HANDS)):
             js = self.hand_slices[h]
-            tips = np.concatenate([sim["xpos"][:, self.tip_bodies[h]], sim["xquat"][:, self.tip_bodies[h]],
-                                   data[:, self.tip_vel_adr[h, :, 0, None] + np.arange(3)],
-                                   data[:, self.tip_vel_adr[h, :, 1, None] + np.arange(3)]], axis=2)
-            parts += [unscaled[:, js], qd[:, js], force[:, js], tips.reshape(env.num_envs, -1),
+            bodies, (lin_idx, ang_idx) = self._tip_bodies_d[h], self._tip_vel_idx_d[h]
+            tips = xp.concat([sim["xpos"][:, bodies], sim["xquat"][:, bodies], data[:, lin_idx], data[:, ang_idx]],
+                             axis=2)
+            parts += [unscaled[:, js], qd[:, js], force[:, js], xp.reshape(tips, (env.num_envs, -1)),
                       env.last_actions[:, self.action_slices[h]]]
-        lin = data[:, self.obj_vel_adr[0] + np.arange(3)]
-        ang = data[:, self.obj_vel_adr[1] + np.arange(3)]
+        lin = data[:, self._obj_vel_idx_d[0]]
+        ang = data[:, self._obj_vel_idx_d[1]]
         q_obj, q_goal = self.object_quat(env), self.goal_quat(env)
-        parts += [self.object_pos(env), q_obj, lin, 0.2 * ang, self.goal_pos, q_goal,
+        parts += [self.object_pos(env), q_obj, lin, 0.2 * ang, self._goal_pos_d, q_goal,
                   quat_mul(q_obj, quat_conj(q_goal))]
-        return np.clip(np.concatenate(parts, axis=1), -5.0, 5.0)
+        if xp is not np:  # last_actions are float32 like the state; concat wants one dtype
+            parts = [xp.astype(x, q.dtype) for x in parts]
+        return xp.clip(xp.concat(parts, axis=1), -5.0, 5.0)
 
 
 __all__ = ["HandoverConfig", "HandoverTask", "UserHandoverObject", "PRIVILEGED_DIM", "goal_distance", "goal_reward",

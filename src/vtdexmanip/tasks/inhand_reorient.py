@@ -73,6 +73,7 @@ from ..sim.hand import attach_hand
 from ..sim.objects.shapes import OBJECT_FRICTION, ShapeObject, add_object_body, shape_objects
 from ..sim.quat import quat_conj, quat_mul, tilt_cos, yaw_quat
 from ..sim.user_objects import UserObject, load_user_object
+from ..xp import float_array, namespace
 from .base import EnvConfig, Task, VTDexEnv
 from .common import (PALM_CENTER, FreeObjectState, distance_term, mount_pose, spin_term,
                      tip_height_term)
@@ -86,13 +87,16 @@ MASS_RANGE = (0.5, 1.0)
 
 def twist_angle(q: np.ndarray) -> np.ndarray:
     """Angle in (-pi, pi] of the twist of rotation q (w, x, y, z) about world z (swing-twist split)."""
-    q = np.asarray(q, dtype=float)
-    angle = 2.0 * np.arctan2(q[..., 3], q[..., 0])
+    xp = namespace(q)
+    q = float_array(q, xp)
+    angle = 2.0 * xp.atan2(q[..., 3], q[..., 0])
     return wrap_angle(angle)
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+    """`a` wrapped to (-pi, pi] (numpy arrays or torch tensors, vtdexmanip.xp; numpy: float64)."""
+    xp = namespace(a)
+    return np.pi - xp.remainder(np.pi - float_array(a, xp), 2.0 * np.pi)
 
 
 @lru_cache(maxsize=None)
@@ -115,11 +119,12 @@ def inhand_objects(split: str, max_size: float = MAX_SIZE, mass_range: tuple[flo
 # -- reward terms (shared ones are in tasks/common.py) -------------------------------------------------------
 def yaw_term(psi: np.ndarray, mode: str = "signed", cap: float = math.pi) -> np.ndarray:
     """The yaw progress reward: clamp(psi, -cap, cap) ("signed") or min(|psi|, cap) ("abs")."""
-    psi = np.asarray(psi, dtype=float)
+    xp = namespace(psi)
+    psi = float_array(psi, xp)
     if mode == "signed":
-        return np.clip(psi, -cap, cap)
+        return xp.clip(psi, -cap, cap)
     if mode == "abs":
-        return np.minimum(np.abs(psi), cap)
+        return xp.clip(xp.abs(psi), max=cap)  # numpy: the same values as np.minimum(|psi|, cap)
     raise ValueError(f"yaw_reward must be 'signed' or 'abs', got {mode!r}")
 
 
@@ -165,6 +170,7 @@ class InHandReorientTask(FreeObjectState, Task):
     gym_id = "VTDex-InHandReorient-v0"
     title = "In-hand Reorientation"
     progress_label = "max yaw psi (rad)"
+    array_backends = ("numpy", "torch")
 
     @classmethod
     def default_config(cls) -> InHandReorientConfig:
@@ -248,7 +254,7 @@ class InHandReorientTask(FreeObjectState, Task):
         psi, last = self.psi, self._twist
         psi += wrap_angle(twist - last)
         last[:] = twist
-        return psi.copy()
+        return namespace(psi).asarray(psi, copy=True)
 
     # -- reset --------------------------------------------------------------------------------------
     def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
@@ -265,10 +271,12 @@ class InHandReorientTask(FreeObjectState, Task):
         env.sim.qpos[ids, self.obj_q:self.obj_q + 3] = pos
         env.sim.qpos[ids, self.obj_q + 3:self.obj_q + 7] = quat
         env.sim.qvel[ids, self.obj_d:self.obj_d + 6] = 0.0
-        self.goal_pos[ids] = pos
-        self.init_quat[ids] = quat
-        self.psi[ids] = 0.0
-        self._twist[ids] = 0.0
+        # the mocap bodies of env.sim: the sim itself, or its host stage while array_backend "torch" resets
+        sim = env.sim
+        sim.mocap_pos[ids, self.goal_mocap] = pos
+        sim.mocap_quat[ids, self.goal_mocap] = quat
+        sim.mocap_pos[ids, self.track_mocap, 0] = 0.0
+        sim.mocap_pos[ids, self.track_mocap, 1] = 0.0
 
     # -- reward, success, termination -----------------------------------------------------------------
     def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:
@@ -300,9 +308,10 @@ class InHandReorientTask(FreeObjectState, Task):
 
     def privileged(self, env: VTDexEnv) -> np.ndarray:
         """Object pos - reset pos (3), object quat (4), linear velocity (3), 0.2 x angular velocity (3),
-        reset quat (the reference of psi, 4), psi (1): 18 values."""
-        return np.concatenate([
-            self.object_pos(env) - self.goal_pos, self.object_quat(env), self.object_linvel(env),
+        reset quat (the reference of psi, 4), psi (1): 18 values (numpy float64, or tensors in the state's dtype)."""
+        pos = self.object_pos(env)
+        return namespace(pos).concat([
+            pos - self.goal_pos, self.object_quat(env), self.object_linvel(env),
             0.2 * self.object_angvel(env), self.init_quat, self.yaw(env)[:, None],
         ], axis=1)
 

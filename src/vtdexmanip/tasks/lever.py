@@ -26,6 +26,7 @@ from ..sim.hand import PAD_NAMES, attach_hand, hand_names
 from ..sim.objects.levers import (BASE_SLOTS, KINDS, SEEN_MECHANISMS, SLIDER_SLOTS, Mechanism, layout_top,
                                   mechanisms, slot_volume)
 from ..sim.quat import quat_rotate, quat_rotate_inverse
+from ..xp import namespace
 from .base import EnvConfig, Task, VTDexEnv
 from .common import mount_homes, place_hands
 
@@ -125,6 +126,7 @@ class LeverTask(Task):
     gym_id = "VTDex-Lever-v0"
     title = "Lever Sliding"
     progress_label = "max slider position (m)"
+    array_backends = ("numpy", "torch")
 
     @classmethod
     def default_config(cls) -> LeverConfig:
@@ -202,7 +204,8 @@ class LeverTask(Task):
         m = env.model
         joint = m.joint("slide")
         self.slide_q, self.slide_d = int(joint.qposadr[0]), int(joint.dofadr[0])
-        self.contact_adr = np.array([m.sensor_adr[m.sensor(f"slider_contact_{p}").id] for p in PAD_NAMES])
+        self.contact_adr = env.on_device(np.array([m.sensor_adr[m.sensor(f"slider_contact_{p}").id]
+                                                   for p in PAD_NAMES]))
         self.handle_site = m.site("handle").id
         self.palm_body = m.body(hand_names(env.task.tactile_hand)["palm"]).id
         self.mount_home = mount_homes(env)
@@ -212,7 +215,8 @@ class LeverTask(Task):
             data = mujoco.MjData(model)
             mujoco.mj_kinematics(model, data)
             h.append(data.site_xpos[model.site("handle").id].copy())
-        self.handle_home = np.array(h)[env.object_index]
+        self.handle_home = env.on_device(np.array(h)[env.object_index])
+        self._palm_offset = env.on_device(np.asarray(self.config.palm_point, dtype=float))
 
     # -- state access -------------------------------------------------------------------------------
     def slider_position(self, env: VTDexEnv) -> np.ndarray:
@@ -232,13 +236,13 @@ class LeverTask(Task):
     def palm_point(self, env: VTDexEnv) -> np.ndarray:
         pos = env.sim["xpos"][:, self.palm_body]
         quat = env.sim["xquat"][:, self.palm_body]
-        offset = np.broadcast_to(np.asarray(self.config.palm_point, dtype=float), pos.shape)
+        offset = namespace(pos).broadcast_to(self._palm_offset, pos.shape)  # config.palm_point, set up once
         return pos + quat_rotate(quat, offset)
 
     def distances(self, env: VTDexEnv) -> tuple[np.ndarray, np.ndarray]:
         """(d_f, d_p) to the reset handle point h."""
-        return fingertip_distance(env.tip_positions(), self.handle_home), \
-            np.linalg.norm(self.handle_home - self.palm_point(env), axis=1)
+        d = self.handle_home - self.palm_point(env)
+        return fingertip_distance(env.tip_positions(), self.handle_home), namespace(d).linalg.vector_norm(d, axis=1)
 
     # -- reset --------------------------------------------------------------------------------------
     def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
@@ -268,37 +272,42 @@ class LeverTask(Task):
         return (self.slider_position(env) > self.config.reset_position) | (d_f >= self.config.far_distance)
 
     def progress(self, env: VTDexEnv) -> np.ndarray:
-        return self.slider_position(env).copy()
+        s = self.slider_position(env)
+        return namespace(s).asarray(s, copy=True)
 
     def privileged(self, env: VTDexEnv) -> np.ndarray:
-        """s, ds/dt, touching, handle in the palm frame (3), h - palm point (3), tips - handle (15)."""
+        """s, ds/dt, touching, handle in the palm frame (3), h - palm point (3), tips - handle (15)
+        (numpy float64, or tensors in the state's dtype)."""
         s, ds = self.slider_position(env), self.slider_velocity(env)
         handle = self.handle_position(env)
         palm_pos = env.sim["xpos"][:, self.palm_body]
         palm_quat = env.sim["xquat"][:, self.palm_body]
         tips = env.tip_positions()
-        return np.concatenate([
+        xp = namespace(s)
+        touching = xp.any(self.pads_on_slider(env), axis=1, keepdims=True)
+        return xp.concat([
             s[:, None], ds[:, None],
-            self.pads_on_slider(env).any(axis=1, keepdims=True).astype(np.float64),
+            xp.astype(touching, s.dtype if xp is not np else np.float64),
             quat_rotate_inverse(palm_quat, handle - palm_pos),
             self.handle_home - self.palm_point(env),
-            (tips - handle[:, None, :]).reshape(env.num_envs, -1),
+            xp.reshape(tips - handle[:, None, :], (env.num_envs, -1)),
         ], axis=1)
 
 
 def fingertip_distance(tips: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """d_f = sum over the five tips of |h - tip|; tips (N, 5, 3), h (N, 3)."""
-    return np.linalg.norm(h[:, None, :] - tips, axis=2).sum(axis=1)
+    """d_f = sum over the five tips of |h - tip|; tips (N, 5, 3), h (N, 3) (numpy arrays or torch tensors)."""
+    xp = namespace(tips, h)
+    return xp.sum(xp.linalg.vector_norm(h[:, None, :] - tips, axis=2), axis=1)
 
 
 def up_term(s: np.ndarray, ds: np.ndarray, d_f: np.ndarray, far: float = 1.5,
             velocity_weight: float = 2.0) -> np.ndarray:
     """s + 2 ds/dt while the fingers are near (d_f < far), else 0."""
-    return np.where(d_f < far, s + velocity_weight * ds, 0.0)
+    return namespace(s, ds, d_f).where(d_f < far, s + velocity_weight * ds, 0.0)
 
 
 def proximity_term(d: np.ndarray, scale: float = 10.0) -> np.ndarray:
-    return np.exp(-scale * d)
+    return namespace(d).exp(-scale * d)
 
 
 __all__ = ["LeverConfig", "LeverTask", "Mechanism", "UserMechanism", "mechanisms", "fingertip_distance", "up_term",

@@ -94,6 +94,7 @@ class TableReorientTask(FreeObjectState, Task):
     gym_id = "VTDex-TableReorient-v0"
     title = "Table Reorientation"
     progress_label = "rotation progress pi - |rot| (rad)"
+    array_backends = ("numpy", "torch")
 
     @classmethod
     def default_config(cls) -> TableReorientConfig:
@@ -161,7 +162,13 @@ class TableReorientTask(FreeObjectState, Task):
 
     # -- state access -------------------------------------------------------------------------------
     def rotation_error(self, env: VTDexEnv) -> np.ndarray:
-        return rotation_distance(self.object_quat(env), self.goal_quat)
+        q, goal = self.object_quat(env), self.goal_quat
+        xp = namespace(q)
+        if xp is not np:
+            # near |rot| = pi (the start: the goal is half a turn away) the asin's argument is near 1, where it
+            # amplifies float32 round-off ~100x: the (N, 4) quaternions go through it in float64, as on numpy
+            return xp.astype(rotation_distance(xp.astype(q, xp.float64), xp.astype(goal, xp.float64)), q.dtype)
+        return rotation_distance(q, goal)
 
     # -- reset --------------------------------------------------------------------------------------
     def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
@@ -180,8 +187,9 @@ class TableReorientTask(FreeObjectState, Task):
         env.sim.qpos[ids, self.obj_q + 3:self.obj_q + 7] = quat
         env.sim.qvel[ids, self.obj_d:self.obj_d + 6] = 0.0
         self.start_quat[ids] = quat
-        self.goal_pos[ids] = pos
-        self.goal_quat[ids] = quat_mul(yaw_quat(np.full(n, cfg.goal_yaw)), quat)
+        # the goal mocap body of env.sim: the sim itself, or its host stage while array_backend "torch" resets
+        env.sim.mocap_pos[ids, self.goal_mocap] = pos
+        env.sim.mocap_quat[ids, self.goal_mocap] = quat_mul(yaw_quat(np.full(n, cfg.goal_yaw)), quat)
 
     # -- reward, success, termination -----------------------------------------------------------------
     def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:
@@ -210,9 +218,10 @@ class TableReorientTask(FreeObjectState, Task):
 
     def privileged(self, env: VTDexEnv) -> np.ndarray:
         """Object pos - goal pos (3), object quat (4), linear velocity (3), 0.2 x angular velocity (3),
-        goal quat (4), rotation error (1): 18 values."""
-        return np.concatenate([
-            self.object_pos(env) - self.goal_pos, self.object_quat(env), self.object_linvel(env),
+        goal quat (4), rotation error (1): 18 values (numpy float64, or tensors in the state's dtype)."""
+        pos = self.object_pos(env)
+        return namespace(pos).concat([
+            pos - self.goal_pos, self.object_quat(env), self.object_linvel(env),
             0.2 * self.object_angvel(env), self.goal_quat, self.rotation_error(env)[:, None],
         ], axis=1)
 

@@ -199,11 +199,17 @@ def test_torch_mode_matches_numpy_mode(task, capsys):
             np.testing.assert_array_equal(en["success"], _np(et["success"]))
             np.testing.assert_array_equal(en["object"], _np(et["object"]))
             np.testing.assert_allclose(en["return"], _np(et["return"]), atol=EPISODE * TOL["reward"], rtol=0)
+            # the task's progress() (its maximum over the episode)
+            np.testing.assert_allclose(en["progress_max"], _np(et["progress_max"]), atol=TOL["obs"], rtol=0)
             for k in on:
                 np.testing.assert_allclose(inf_n["final_obs"][k], _np(inf_t["final_obs"][k]), atol=TOL["obs"], rtol=0)
         dones += int((tn | trn).sum())
         successes += int(inf_n["success"].sum())
     assert unstable_seen == 1 and ref.unstable_resets == dev.unstable_resets == 1
+    if task == "handover":  # the giver's pads, which are not in the tactile group
+        giver = dev.task.hand_touch(dev, "giver/")
+        assert isinstance(giver, torch.Tensor) and giver.device == device
+        np.testing.assert_allclose(ref.task.hand_touch(ref, "giver/"), _np(giver), atol=TOL["obs"], rtol=0)
     result = {"state": dstate, "obs": dobs, "reset_obs": diff["reset_obs"], "reward": drew, "reward_terms": dterm,
               "bits_agree": bits_same / bits_total, "dones": dones, "success_steps": successes, "groups": groups}
     with capsys.disabled():

@@ -311,6 +311,7 @@ class HandoverTask(Task):
         self._tip_vel_idx_d = [[env.on_device(self.tip_vel_adr[h, :, k, None] + np.arange(3)) for k in (0, 1)]
                                for h in range(len(HANDS))]  # (5, 3) sensordata columns of each tip's lin / ang vel
         self._obj_vel_idx_d = [env.on_device(adr + np.arange(3)) for adr in self.obj_vel_adr]
+        self._touch_adr_d = {p: env.on_device(adr) for p, adr in self.touch_adr.items()}
         self.fall_z = self.palm_surface_z - self.config.fall_margin
         n = len(HANDS)
         self.hand_slices = [slice(i * len(env.hand_qadr) // n, (i + 1) * len(env.hand_qadr) // n) for i in range(n)]
@@ -331,7 +332,7 @@ class HandoverTask(Task):
 
     def hand_touch(self, env: VTDexEnv, prefix: str) -> np.ndarray:
         """(N, 20) touch forces of either hand's pads (the tactile group holds only the receiver's)."""
-        return env.sim["sensordata"][:, self.touch_adr[prefix]]
+        return env.sim["sensordata"][:, self._touch_adr_d[prefix]]
 
     # -- reset ----------------------------------------------------------------------------------------------
     def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
@@ -390,8 +391,6 @@ class HandoverTask(Task):
         q_obj, q_goal = self.object_quat(env), self.goal_quat(env)
         parts += [self.object_pos(env), q_obj, lin, 0.2 * ang, self._goal_pos_d, q_goal,
                   quat_mul(q_obj, quat_conj(q_goal))]
-        if xp is not np:  # last_actions are float32 like the state; concat wants one dtype
-            parts = [xp.astype(x, q.dtype) for x in parts]
         return xp.clip(xp.concat(parts, axis=1), -5.0, 5.0)
 
 

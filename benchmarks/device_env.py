@@ -3,17 +3,18 @@
 Two comparisons, each in this one process and interleaved (A, B, A, B, ... so that load on shared cores hits
 both sides alike); medians over ``--rounds``:
 
-* ``warp``: the task (``--task``, default BottleCap) on the warp back end (``--device``, default Warp's CPU device), numpy mode (host
-  mirrors, numpy task code) against torch mode (task code on the device tensors). Actions are prepared
-  outside the timing, as a float32 numpy array and as a tensor on the device; on a GPU the clock stops after
-  the device has finished. A further pass per round times `sim.step` inside the env steps, which gives the
-  time per policy step spent beyond the physics (``us_per_step_beyond_physics``; in numpy mode the host
-  mirror copies are part of `sim.step`).
-* ``cpu``: the default path (cpu back end, numpy) of this tree against the same env and task classes at git revision
-  ``--baseline`` (its ``src/vtdexmanip`` exported with ``git archive`` and imported under another package
-  name), to show that the torch mode left the numpy path's speed alone.
+* ``warp``: the task (``--task``, default BottleCap) on the warp back end (``--device``, default Warp's CPU
+  device), numpy mode (host mirrors, numpy task code) against torch mode (task code on the device tensors).
+  Actions are prepared outside the timing, as a float32 numpy array and as a tensor on the device; on a GPU
+  the clock stops after the device has finished. A further pass per round times `sim.step` inside the env
+  steps, which gives the time per policy step spent beyond the physics (``us_per_step_beyond_physics``; in
+  numpy mode the host mirror copies are part of `sim.step`).
+* ``cpu``: the default path (cpu back end, numpy) of this tree against the same env and task classes at git
+  revision ``--baseline`` (its ``src/vtdexmanip`` exported with ``git archive`` and imported under another
+  package name), to show that the torch mode left the numpy path's speed alone.
 
-    OMP_NUM_THREADS=1 python benchmarks/device_env.py [--task bottle_cap] [--device cpu] [--worlds 64] [--baseline 15b82e4]
+    OMP_NUM_THREADS=1 python benchmarks/device_env.py [--task bottle_cap] [--device cpu] [--worlds 64]
+        [--baseline 15b82e4]
 
 Prints one JSON object (with the load average: on a busy machine only the ratios are meaningful).
 """

@@ -16,7 +16,7 @@ PUBLISHED = os.path.join(ROOT, "docs", "results", "feasibility")
 # task -> (a seen object, an unseen object, episodes per object, least success asked): objects at >= 90 % in
 # the card where the controller has some; the hand-over and table controllers solve at most 50-70 % and 40 %
 # of any object. Tasks in SAMPLED are checked with actions sampled from the policy's Gaussian, the better of
-# their card's two rows (BottleCap at 6.0M: sampled 100 % on both objects, mean action 90 / 95 %)
+# their card's two rows (BottleCap at 10.0M: sampled 100 % on both objects)
 CONTROLLERS = {
     "bottle_cap": ("juice_1l", "pill_bottle", 4, 0.75),
     "faucet": ("bathroom_cross", "garden_knob_s1.1", 4, 0.75),

@@ -39,11 +39,16 @@ def _tactile_config(args, base: TactileConfig | None = None) -> TactileConfig:
     return dataclasses.replace(base or TactileConfig(), **_tactile_given(args))
 
 
-def _add_backend_args(p, default: str | None = "cpu") -> None:
+def _add_backend_args(p, default: str | None = "cpu", array_backend: bool = False) -> None:
     p.add_argument("--backend", choices=["cpu", "warp"], default=default,
                    help="physics: cpu (C MuJoCo, default) or warp (MuJoCo Warp)" if default else
                    "physics back end (default: the run's)")
     p.add_argument("--device", default=None, help="Warp device of --backend warp: cpu, cuda, cuda:0 (default: Warp's)")
+    if array_backend:
+        p.add_argument("--array-backend", choices=["numpy", "torch"], default="numpy" if default else None,
+                       help="torch (with --backend warp): the env's observations, rewards and flags stay torch "
+                            "tensors on the Warp device, and the policy runs there (default numpy" +
+                            (")" if default else "; eval: the run's)"))
 
 
 def cmd_tasks(args) -> int:
@@ -133,6 +138,7 @@ def cmd_train(args) -> int:
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
                     torch_threads=args.torch_threads, action_ema=args.action_ema,
                     asymmetric=not args.symmetric, backend=args.backend, device=args.device, dr=_dr_dict(args),
+                    array_backend=args.array_backend,
                     checkpoint_minutes=2.0 if args.checkpoint_minutes is None else args.checkpoint_minutes)
     run = args.resume or cfg.run_dir()
     try:
@@ -232,7 +238,8 @@ def cmd_eval(args) -> int:
         raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
     result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
                       seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object,
-                      backend=args.backend, device=args.device, stochastic=args.stochastic)
+                      backend=args.backend, device=args.device, stochastic=args.stochastic,
+                      array_backend=args.array_backend)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -464,7 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dr-set", action="append", default=None, metavar="KEY=VALUE",
                    help="change one DR setting, e.g. object_mass=0.5,1.5, friction=none, action_noise=0.03")
     p.add_argument("--quiet", action="store_true")
-    _add_backend_args(p)
+    _add_backend_args(p, array_backend=True)
     _tactile_args(p)
     p.set_defaults(func=cmd_train)
 
@@ -485,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate this checkpoint (e.g. RUN_DIR/checkpoints/model_<it>.pt) instead of latest.pt")
     p.add_argument("--json", action="store_true")
     _tactile_args(p, override=True)
-    _add_backend_args(p, default=None)
+    _add_backend_args(p, default=None, array_backend=True)
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("calibrate", help="calibration card: zero / random / smoothed-random / feasibility success")

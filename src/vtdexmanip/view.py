@@ -74,6 +74,7 @@ def render_rollout(task_name: str | None, out: str, steps: int, camera: str = "e
         cfg.num_envs = 1
         cfg.objects = (obj,) if obj else None
         cfg.backend, cfg.device = backend or cfg.backend, device or cfg.device
+        cfg.array_backend = "numpy"  # frames are rendered from host state (a torch-mode run's policy alike)
         prepare_torch(cfg)
         env, vec, _ = build_run_env(cfg, 1, cfg.seed, "seen", objects=cfg.objects)
         policy = load_policy(run_dir, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)

@@ -141,5 +141,6 @@ def load_policy(run_dir, state=None, *, checkpoint: str | None = None, obs=None,
     except RuntimeError as err:
         raise ValueError(f"checkpoint {path} does not fit this policy architecture "
                          f"(hidden dims {preset.hidden_dims}): {str(err).splitlines()[0]}") from err
+    actor.to(obs.device)  # the env's device (torch mode on a GPU); "cpu" otherwise
     actor.eval()
     return RunPolicy(actor=actor, config=cfg, iteration=int(state["iteration"]), checkpoint=path)

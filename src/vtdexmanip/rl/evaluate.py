@@ -23,7 +23,8 @@ CHOSEN_OBJECTS = "objects"
 
 def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_envs: int | None = None,
              seed: int = 12345, checkpoint: str | None = None, tactile: TactileConfig | dict | None = None,
-             objects=None, backend: str | None = None, device: str | None = None, stochastic: bool = False) -> dict:
+             objects=None, backend: str | None = None, device: str | None = None, stochastic: bool = False,
+             array_backend: str | None = None) -> dict:
     """Roll out the mean action until `episodes` episodes per object have finished (with `stochastic`:
     actions sampled from the policy's Gaussian, as in training, seeded by the run's seed; the file
     becomes ``eval_stochastic.json``; the benchmark's numbers are the mean action's).
@@ -31,7 +32,8 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     Success is the latched success of each finished episode. `checkpoint` (a file, e.g.
     ``RUN/checkpoints/model_<it>.pt``) replaces the run's ``latest.pt``. `tactile` (a `TactileConfig`, or
     a dict of its fields) replaces the run's tactile options at evaluation (noise, hysteresis, threshold,
-    masking a modality). The policy and the frozen encoders are built once for all splits. Returns
+    masking a modality). `backend` / `device` / `array_backend` replace the run's physics and array mode
+    (default: the run's; a run in torch mode evaluated with backend "cpu" falls back to numpy). The policy and the frozen encoders are built once for all splits. Returns
     and writes ``RUN_DIR/eval.json`` (or ``eval_<tag>.json`` when options are overridden):
     success rate per object and per split.
 
@@ -52,7 +54,10 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     cfg = run_config_from_dir(run_dir)
     if backend is not None or device is not None:  # physics of the evaluation (default: the run's)
-        cfg = dataclasses.replace(cfg, backend=backend or cfg.backend, device=device or cfg.device)
+        cfg = dataclasses.replace(cfg, backend=backend or cfg.backend, device=device or cfg.device,
+                                  array_backend=array_backend or ("numpy" if backend == "cpu" else cfg.array_backend))
+    elif array_backend is not None:
+        cfg = dataclasses.replace(cfg, array_backend=array_backend)
     state = load_checkpoint(checkpoint or run_dir)
     if state["task"] != cfg.task or state["method"] != cfg.method:
         raise ValueError(f"checkpoint {checkpoint} is for task {state['task']!r} / method {state['method']!r}, "
@@ -99,6 +104,8 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
                 ep = env.last_episode
                 if ep is None:
                     continue
+                if isinstance(ep["object"], torch.Tensor):  # torch mode: read when episodes end
+                    ep = {k: ep[k].cpu().numpy() for k in ("object", "success", "progress_max")}
                 for obj, ok, pm in zip(ep["object"], ep["success"], ep["progress_max"]):
                     if counts[obj] < episodes:
                         counts[obj] += 1

@@ -106,6 +106,10 @@ class RunConfig:
     """Physics back end: cpu (C MuJoCo) or warp (MuJoCo Warp); see EnvConfig.backend."""
     device: str | None = None
     """Warp device of the warp back end (cpu, cuda:0; None: Warp's default)."""
+    array_backend: str = "numpy"
+    """What the env's task code computes on (`EnvConfig.array_backend`): "numpy" (host arrays, the default) or
+    "torch" (backend "warp" only: the env's observations, rewards and flags stay torch tensors on the Warp
+    device and go to the policy, which then lives on that device, without host copies per step)."""
     task_set: dict = field(default_factory=dict)
     """Overrides of the task's config fields (`vtdex train --task-set KEY=VALUE`, e.g. spin_clip=2): for
     calibration studies; a run with any is not the benchmark's task. Stored in config.json; eval, view,
@@ -116,6 +120,12 @@ class RunConfig:
 
     def __post_init__(self):
         self.tactile = TactileConfig.from_dict(self.tactile)
+        if self.array_backend not in ("numpy", "torch"):
+            raise ValueError(f"array_backend must be 'numpy' or 'torch', got {self.array_backend!r}")
+        if self.array_backend == "torch" and self.backend != "warp":
+            raise ValueError(f"array_backend 'torch' keeps the env's tensors on the warp back end's device; the "
+                             f"run's backend is {self.backend!r}: use --backend warp --array-backend torch "
+                             "(and --device cpu or cuda:0), or leave --array-backend at numpy")
 
     def resolved_preset(self) -> PPOPreset:
         if self.preset not in PRESETS:

@@ -62,7 +62,8 @@ def _json_default(o):
 def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthread: int = 0,
              tactile: TactileConfig | dict | None = None, objects=None, camera: str | None = None,
              image_size: int = 224, render_workers: int = 0, action_ema: float = 1.0, backend: str = "cpu",
-             device: str | None = None, dr: dict | None = None, task_set: dict | None = None) -> VTDexEnv:
+             device: str | None = None, dr: dict | None = None, task_set: dict | None = None,
+             array_backend: str = "numpy") -> VTDexEnv:
     """A task's env; `tactile` is a `TactileConfig` (a dict of its fields is accepted too); `dr`: a
     `sim2real.randomization.DRConfig` dict for a domain-randomized env; `task_set`: overrides of the
     task's config fields (`tasks.registry.task_config_with`)."""
@@ -70,7 +71,7 @@ def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthr
     cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread,
                     tactile=TactileConfig.from_dict(tactile), objects=tuple(objects) if objects else None,
                     camera=camera, image_size=image_size, render_workers=render_workers, action_ema=action_ema,
-                    backend=backend, device=device)
+                    backend=backend, device=device, array_backend=array_backend)
     if dr is not None:
         from ..sim2real.randomization import RandomizedEnv
 
@@ -95,7 +96,7 @@ def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "s
                    camera=config.camera if method.needs_images else None, image_size=size,
                    render_workers=config.render_workers, action_ema=config.action_ema,
                    backend=config.backend, device=config.device, dr=config.dr if dr else None,
-                   task_set=config.task_set)
+                   task_set=config.task_set, array_backend=config.array_backend)
     if pipeline is None:
         pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
     groups = policy_groups(config.method, type(env.task), config.privileged, config.actor_privileged)
@@ -196,7 +197,8 @@ class Trainer:
         import io
 
         with contextlib.redirect_stdout(io.StringIO()):  # rsl_rl prints the models; keep stdout for results
-            self.alg = PPO.construct_algorithm(self.vec.get_observations(), self.vec, self.train_cfg, "cpu")
+            # the policy on the env's device: "cpu" in numpy mode, the Warp device in torch mode
+            self.alg = PPO.construct_algorithm(self.vec.get_observations(), self.vec, self.train_cfg, self.vec.device)
         self.iteration = 0
         self.quiet = quiet
         self.history_path = os.path.join(self.run_dir, "history.jsonl")
@@ -226,6 +228,8 @@ class Trainer:
             "finished": {k: [float(x) for x in v] for k, v in self.vec.finished.items()},
             "hidden_dims": list(self.preset.hidden_dims),
         }
+        if self.vec.device.startswith("cuda"):  # torch mode on a GPU: the policy samples with the CUDA RNG
+            state["cuda_rng"] = torch.cuda.get_rng_state(self.vec.device)
         latest = os.path.join(self.ckpt_dir, "latest.pt")
         path = os.path.join(self.ckpt_dir, f"model_{self.iteration}.pt") if keep else latest
         if keep:
@@ -252,6 +256,8 @@ class Trainer:
                              f"(hidden dims {self.preset.hidden_dims}): {str(err).splitlines()[0]}") from err
         self.iteration = int(state["iteration"])
         torch.set_rng_state(state["torch_rng"])
+        if "cuda_rng" in state and self.vec.device.startswith("cuda"):
+            torch.cuda.set_rng_state(state["cuda_rng"], self.vec.device)
         self.env.set_state(state["env_state"])
         self.vec.sync_observations()
         for key, values in state["finished"].items():
@@ -311,8 +317,8 @@ class Trainer:
                 progress.start()
             while self.iteration < total and self._stop is None:
                 t0 = time.time()
-                sums: dict[str, float] = {}
-                ep_success, ep_progress, ep_return = [], [], []
+                sums: dict = {}  # floats (numpy mode) or 0-d device tensors (torch mode), read once below
+                episodes = 0
                 self._phase = "collect"
                 try:
                     with torch.inference_mode():
@@ -325,9 +331,7 @@ class Trainer:
                                     sums[k] = sums.get(k, 0.0) + v
                             ep = self.env_last_episode()
                             if ep is not None:
-                                ep_success += ep["success"].tolist()
-                                ep_progress += ep["progress_max"].tolist()
-                                ep_return += ep["return"].tolist()
+                                episodes += len(ep["success"])  # a shape, no device read
                         t_collect = time.time() - t0
                         self.alg.compute_returns(obs)
                 except KeyboardInterrupt:
@@ -343,14 +347,15 @@ class Trainer:
                 t_learn = time.time() - t1
                 self._phase = "log"
                 self.iteration += 1
-                fin = self.vec.finished
+                fin = self.vec.finished  # torch mode: this iteration's finished episodes come to the host here
+                sums = {k: float(v) for k, v in sums.items()}
                 row = {
                     "iteration": self.iteration, "env_steps": self.iteration * steps_per_it,
                     "mean_reward": sum(sums.values()) / self.preset.num_steps_per_env,
                     "mean_return": float(np.mean(fin["return"])) if fin["return"] else None,
                     "success_rate": float(np.mean(fin["success"])) if fin["success"] else None,
                     "mean_progress_max": float(np.mean(fin["progress_max"])) if fin["progress_max"] else None,
-                    "episodes_this_iteration": len(ep_success),
+                    "episodes_this_iteration": episodes,
                     "collect_s": t_collect, "learn_s": t_learn, "learning_rate": self.alg.learning_rate,
                     "action_std": float(self.alg.get_policy().output_std.detach().mean()),
                     "unstable_resets": self.env.unstable_resets,

@@ -246,7 +246,7 @@ def parity_rollout(run_dir: str, exported: str, steps: int = 50, num_envs: int =
     from ..rl.checkpointing import load_policy as load_run_policy
     from ..rl.train import build_run_env
 
-    cfg = run_config_from_dir(run_dir)
+    cfg = dataclasses.replace(run_config_from_dir(run_dir), array_backend="numpy")  # raw feeds read host state
     policy = ExportedPolicy(exported)
     env, vec, _ = build_run_env(cfg, num_envs, seed, dr=False)
     actor = load_run_policy(run_dir, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)

@@ -72,6 +72,7 @@ def test_resume_refuses_contradicting_options(tmp_path, tiny, capsys):
              (["--method", "t"], "--method t contradicts the run's method 'base'"),
              (["--seed", "0"], "--seed 0 contradicts the run's seed 4"),
              (["--num-envs", "8"], "--num-envs 8 contradicts the run's num_envs 2"),
+             (["--array-backend", "torch"], "array_backend 'torch' keeps the env's tensors on the warp back end's device"),
              (["--out", str(tmp_path / "elsewhere")], f"--out {tmp_path / 'elsewhere'} is not the resumed run folder"),
              (["--overwrite"], "give only one of them")]
     for extra, message in cases:
@@ -80,7 +81,7 @@ def test_resume_refuses_contradicting_options(tmp_path, tiny, capsys):
     assert [r["iteration"] for r in _history(run)] == [1]
     # the same values given explicitly are fine
     assert main(["train", "--resume", str(run), "--iterations", "2", "--quiet", "--seed", "4", "--method", "base",
-                 "--out", str(run)]) == 0
+                 "--out", str(run), "--array-backend", "numpy"]) == 0
     assert [r["iteration"] for r in _history(run)] == [1, 2]
 
 

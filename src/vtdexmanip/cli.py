@@ -45,7 +45,7 @@ def _add_backend_args(p, default: str | None = "cpu", array_backend: bool = Fals
                    "physics back end (default: the run's)")
     p.add_argument("--device", default=None, help="Warp device of --backend warp: cpu, cuda, cuda:0 (default: Warp's)")
     if array_backend:
-        p.add_argument("--array-backend", choices=["numpy", "torch"], default="numpy" if default else None,
+        p.add_argument("--array-backend", choices=["numpy", "torch"], default=None,
                        help="torch (with --backend warp): the env's observations, rewards and flags stay torch "
                             "tensors on the Warp device, and the policy runs there (default numpy" +
                             (")" if default else "; eval: the run's)"))
@@ -126,7 +126,7 @@ def cmd_train(args) -> int:
     if args.resume and (args.dr or args.dr_set):
         raise ValueError(f"--dr / --dr-set cannot change a resumed run: {args.resume} keeps the domain randomization "
                          "of its config.json ('dr'); start a new run to change it")
-    explicit = {k: getattr(args, k) for k in ("task", "method", "seed", "preset", "num_envs", "out")
+    explicit = {k: getattr(args, k) for k in ("task", "method", "seed", "preset", "num_envs", "out", "array_backend")
                 if getattr(args, k) is not None}
     ident = {k: explicit.get(k, default) for k, default in TRAIN_DEFAULTS.items()}
     cfg = RunConfig(**ident, num_envs=args.num_envs,
@@ -138,7 +138,7 @@ def cmd_train(args) -> int:
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
                     torch_threads=args.torch_threads, action_ema=args.action_ema,
                     asymmetric=not args.symmetric, backend=args.backend, device=args.device, dr=_dr_dict(args),
-                    array_backend=args.array_backend,
+                    array_backend=args.array_backend or "numpy",
                     checkpoint_minutes=2.0 if args.checkpoint_minutes is None else args.checkpoint_minutes)
     run = args.resume or cfg.run_dir()
     try:

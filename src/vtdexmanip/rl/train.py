@@ -439,7 +439,7 @@ def _claim_run_dir(run_dir: str, overwrite: bool) -> str | None:
     return dest
 
 
-RESUME_CHECKED = ("task", "method", "seed", "preset", "num_envs", "out")
+RESUME_CHECKED = ("task", "method", "seed", "preset", "num_envs", "out", "array_backend")
 """Options that identify a run: given explicitly with ``resume`` they must agree with the saved config."""
 
 

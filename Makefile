@@ -29,7 +29,7 @@ test: $(BIN)/vtdex
 # MuJoCo Warp back end against C MuJoCo on Warp's CPU device (kernels compile on the first run).
 .PHONY: test-gpu-parity
 test-gpu-parity: $(BIN)/vtdex
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -s -m warp tests/test_warp_parity.py tests/test_warp_backend.py tests/test_device_env.py tests/test_device_train.py
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -s -m warp tests/test_warp_parity.py tests/test_warp_backend.py tests/test_device_env.py tests/test_device_train.py tests/test_device_camera.py
 
 bench: $(BIN)/vtdex
 	$(BIN)/python benchmarks/sim_throughput.py

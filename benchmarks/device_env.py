@@ -8,13 +8,15 @@ both sides alike); medians over ``--rounds``:
   Actions are prepared outside the timing, as a float32 numpy array and as a tensor on the device; on a GPU
   the clock stops after the device has finished. A further pass per round times `sim.step` inside the env
   steps, which gives the time per policy step spent beyond the physics (``us_per_step_beyond_physics``; in
-  numpy mode the host mirror copies are part of `sim.step`).
+  numpy mode the host mirror copies are part of `sim.step`). ``--camera ego`` (``--image-size``, default 64)
+  adds camera observations, drawn by the warp renderer: numpy mode copies each frame to host numpy arrays,
+  torch mode keeps them as uint8 tensors on the device; rendering is then part of the time beyond physics.
 * ``cpu``: the default path (cpu back end, numpy) of this tree against the same env and task classes at git
   revision ``--baseline`` (its ``src/vtdexmanip`` exported with ``git archive`` and imported under another
   package name), to show that the torch mode left the numpy path's speed alone.
 
     OMP_NUM_THREADS=1 python benchmarks/device_env.py [--task bottle_cap] [--device cpu] [--worlds 64]
-        [--baseline 15b82e4]
+        [--camera ego --image-size 64] [--baseline 15b82e4]
 
 Prints one JSON object (with the load average: on a busy machine only the ratios are meaningful).
 """
@@ -106,7 +108,7 @@ def warp_modes(args) -> dict:
     envs = {}
     for mode in ("numpy", "torch"):
         cfg = EnvConfig(num_envs=args.worlds, seed=0, nthread=args.nthread, backend="warp", device=device,
-                        array_backend=mode)
+                        array_backend=mode, camera=args.camera, image_size=args.image_size)
         envs[mode] = VTDexEnv(make_task(args.task), cfg)
         envs[mode].reset(seed=0)
     acts = _actions(args.worlds, envs["numpy"].num_actions, args.steps + 1)
@@ -126,7 +128,8 @@ def warp_modes(args) -> dict:
             env, a, _s = runs[f"{mode}_mode"]
             beyond[mode].append(beyond_physics_us(env, a, sync))
     out = {"task": args.task, "device": device, "worlds": args.worlds, "groups": envs["torch"].sim.ngroups,
-           "steps": args.steps, "env_steps_per_s": res,
+           "camera": args.camera, "image_size": args.image_size if args.camera else None, "steps": args.steps,
+           "env_steps_per_s": res,
            "torch_over_numpy": res["torch_mode"]["median"] / res["numpy_mode"]["median"],
            "us_per_step_beyond_physics": {k: round(statistics.median(v), 1) for k, v in beyond.items()}}
     for env in envs.values():
@@ -177,6 +180,9 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=30, help="timed policy steps per warp measurement")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--nthread", type=int, default=1)
+    p.add_argument("--camera", default=None, choices=["ego", "arm", "third"],
+                   help="camera observations in the warp comparison (warp renderer; default: none)")
+    p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--baseline", default="15b82e4", help="git revision of the cpu comparison's baseline")
     p.add_argument("--cpu-envs", type=int, default=64)
     p.add_argument("--cpu-steps", type=int, default=200)

@@ -81,9 +81,6 @@ def test_torch_mode_errors_name_backend_and_task():
     with pytest.raises(ValueError, match=rf"task 'faucet' runs with array_backend 'numpy' only; 'torch' works for "
                                          rf"task\(s\) {able}"):
         VTDexEnv(NumpyOnlyFaucet(), EnvConfig(num_envs=2, backend="warp", device="cpu", array_backend="torch"))
-    with pytest.raises(ValueError, match="no camera observations yet"):
-        VTDexEnv(make_task("bottle_cap"), EnvConfig(num_envs=2, backend="warp", device="cpu", camera="ego",
-                                                   array_backend="torch"))
     with pytest.raises(ValueError, match="array_backend must be one of"):
         VTDexEnv(make_task("bottle_cap"), EnvConfig(num_envs=2, array_backend="jax"))
     assert all(make_task(t).array_backends == ("numpy", "torch") for t in TASKS)

@@ -8,11 +8,17 @@ kinematics recomputed first, so images after a reset show the reset state). Ray 
 differently from OpenGL: images agree with the EGL ones in content (where hand and object are), not in
 pixel values. Not supported here: per-env object colours (domain randomization) and segmentation maps.
 
-On a CUDA device ``device_images()`` returns the frames as torch tensors without a copy to the host;
-``render`` copies them to numpy for the host-side task code of today.
+``device_images()`` returns the frames as torch tensors on the Warp device without a copy to the host, and
+``device_batch(ids)`` the (n, H, W, 3) batch of worlds ``ids`` in env order (what the env's ``"image"``
+observation is in ``array_backend="torch"`` mode); ``render`` copies them to numpy for the host-side task
+code. With a ``WarpSim(arrays="torch")`` the render launches are ordered after the torch work on the
+device state and before the torch work that reads the frames (`WarpSim._warp_after_torch`, no host
+synchronisation); each context's pixel offset is read once at construction, not per frame.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 
@@ -36,6 +42,8 @@ class WarpBatchRenderer:
                                                        cam_active=[self.camera], enabled_geom_groups=[0, 1, 2])
                              for g in sim.groups]
         self.images = np.zeros((self.num_envs, self.size, self.size, 3), dtype=np.uint8)
+        self._rgb_adr = [int(rc.rgb_adr.numpy()[0]) for rc in self.contexts]  # fixed per context (setup only)
+        self._group_rows = None  # torch index tensors of the groups' worlds (device_batch, built on first use)
         self._env_geom_rgba = None
 
     @property
@@ -55,7 +63,9 @@ class WarpBatchRenderer:
         if sync:
             self.sim.forward()  # the host state (e.g. just reset) on the device, kinematics recomputed
         out = []
-        with wp.ScopedDevice(self.sim.device):
+        ordered = self.sim._warp_after_torch() if getattr(self.sim, "arrays", "numpy") == "torch" else \
+            contextlib.nullcontext()
+        with wp.ScopedDevice(self.sim.device), ordered:
             for g, rc in zip(self.sim.groups, self.contexts):
                 if ids is not None and not np.isin(g.ids, ids).any():
                     out.append(None)
@@ -65,19 +75,51 @@ class WarpBatchRenderer:
                 out.append(rc)
         return out
 
-    def device_images(self, sync: bool = True) -> list:
+    def device_images(self, sync: bool = True, ids=None) -> list:
         """Per structure group, (nworld, H, W, 3) uint8 torch tensors on the Warp device (worlds ``group.ids``).
         ``sync=False`` draws the device state as it is (right after `WarpSim.step`, which leaves it current),
-        without pushing the host state first."""
+        without pushing the host state first. ``ids`` (host integers): only the groups holding them are drawn,
+        the others' entries are None."""
         import torch
 
         frames = []
-        for rc in self._render_groups(None, sync):
-            adr = int(rc.rgb_adr.numpy()[0])
+        sel = None if ids is None else np.asarray(ids)
+        for rc, adr in zip(self._render_groups(sel, sync), self._rgb_adr):
+            if rc is None:
+                frames.append(None)
+                continue
             packed = self.sim.wp.to_torch(rc.rgb_data)[:, adr: adr + self.size * self.size]
             u8 = packed.contiguous().view(torch.uint8).reshape(packed.shape[0], self.size, self.size, 4)
-            frames.append(u8[..., [2, 1, 0]])
+            frames.append(u8[..., [2, 1, 0]])  # little-endian 0xAARRGGBB: bytes B, G, R, A
         return frames
+
+    def device_batch(self, ids=None, sync: bool = False):
+        """(n, H, W, 3) uint8 torch tensor on the Warp device: the images of worlds ``ids`` (all: None) in that
+        order, as `render` returns them on the host. ``ids`` as host integers draws only the groups holding
+        them; as a torch tensor (on the device) every group is drawn and the rows are picked on the device, so
+        nothing is read back. A new tensor per call; ``sync`` as in `device_images`."""
+        import torch
+
+        host_ids = None if ids is None or isinstance(ids, torch.Tensor) else np.asarray(ids, dtype=np.int64).reshape(-1)
+        if host_ids is not None and host_ids.size == 0:
+            return torch.zeros((0, self.size, self.size, 3), dtype=torch.uint8,
+                               device=self.sim.wp.device_to_torch(self.sim.device))
+        frames = self.device_images(sync, host_ids)
+        groups = self.sim.groups
+        if len(groups) == 1 and np.array_equal(groups[0].ids, np.arange(self.num_envs)):
+            full = frames[0]
+        else:
+            device = next(f.device for f in frames if f is not None)
+            if self._group_rows is None:
+                self._group_rows = [torch.as_tensor(g.ids, device=device) for g in groups]
+            full = torch.empty((self.num_envs, self.size, self.size, 3), dtype=torch.uint8, device=device)
+            for rows, f in zip(self._group_rows, frames):
+                if f is not None:  # groups not drawn hold no row of `ids`
+                    full[rows] = f
+        if ids is None:
+            return full
+        rows = ids if isinstance(ids, torch.Tensor) else torch.as_tensor(host_ids, device=full.device)
+        return full[rows.reshape(-1)]
 
     def render(self, qpos=None, mocap_pos=None, mocap_quat=None, ids=None) -> np.ndarray:
         sel = None if ids is None else np.asarray(ids)

@@ -71,8 +71,8 @@ class EnvConfig:
     array_backend: str = "numpy"
     """What the task code computes on: "numpy" (host arrays, every back end) or "torch" (the warp back end's
     device state as torch tensors, nothing through host memory per step; tasks that declare it in
-    `Task.array_backends`, no camera yet): actions, observations, rewards, flags and reward terms are then
-    torch tensors on the Warp device. See `VTDexEnv`."""
+    `Task.array_backends`; camera images from the warp renderer, not "egl"): actions, observations (images
+    included), rewards, flags and reward terms are then torch tensors on the Warp device. See `VTDexEnv`."""
 
 
 ARRAY_BACKENDS = ("numpy", "torch")
@@ -208,11 +208,12 @@ class VTDexEnv(VectorEnv):
     Finished envs are reset within the same step (`AutoresetMode.SAME_STEP`); the last
     observation of a finished episode is in ``info["final_obs"]``.
 
-    ``EnvConfig(array_backend="torch")`` (warp back end, tasks listing "torch" in `Task.array_backends`, no
-    camera): the task and env code run on the warp back end's device state (`WarpSim(arrays="torch")`), so
-    actions go in and observations, rewards, terminated / truncated, ``info`` flags and reward terms come out
-    as torch tensors on the Warp device; nothing goes through host memory per step except up to three scalar
-    reads that decide on exceptional paths (non-finite actions, an unstable world, an episode that ended).
+    ``EnvConfig(array_backend="torch")`` (warp back end, tasks listing "torch" in `Task.array_backends`; a
+    camera through the warp renderer, whose uint8 images are drawn and kept on the device): the task and
+    env code run on the warp back end's device state (`WarpSim(arrays="torch")`), so actions go in and
+    observations, rewards, terminated / truncated, ``info`` flags and reward terms come out as torch tensors
+    on the Warp device; nothing goes through host memory per step except up to three scalar reads that
+    decide on exceptional paths (non-finite actions, an unstable world, an episode that ended).
     The joint targets are computed in float64 as on the numpy path, so both modes write the same float32
     controls and step the same physics; observations and rewards are computed in float32 (Warp's dtype)
     instead of float64. Resets run the numpy reset code on the host, with the same numpy RNG draws as the
@@ -328,9 +329,11 @@ class VTDexEnv(VectorEnv):
         if cfg.array_backend not in task.array_backends:
             raise ValueError(f"task {task.name!r} runs with array_backend {' or '.join(map(repr, task.array_backends))} "
                              f"only; {cfg.array_backend!r} works for task(s) {', '.join(able)} (backend 'warp')")
-        if cfg.camera is not None:
-            raise ValueError(f"array_backend {cfg.array_backend!r} has no camera observations yet (the renderer's "
-                             "frames would go through host memory): camera=None, or array_backend='numpy'")
+        if cfg.camera is not None and cfg.renderer == "egl":
+            raise ValueError(f"array_backend {cfg.array_backend!r} takes camera images from MuJoCo Warp's renderer on "
+                             "the Warp device; renderer 'egl' draws C MuJoCo's host state (a device -> host state "
+                             "copy and a host -> device image upload per step): renderer='warp' (or 'auto'), or "
+                             "array_backend='numpy'")
 
     def on_device(self, x, dtype=None):
         """A constant of setup or reset (index array, per-env value) where the task code computes: with
@@ -709,6 +712,7 @@ class VTDexEnv(VectorEnv):
 
     def _observe(self, ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The observation groups (numpy arrays or, with array_backend "torch", device tensors; vtdexmanip.xp)."""
+        image_ids = ids  # host ids let the warp renderer draw only the structure groups holding them
         if ids is not None and self._device_mode:
             ids = self.on_device(ids)
         sel = slice(None) if ids is None else ids
@@ -728,17 +732,31 @@ class VTDexEnv(VectorEnv):
             "privileged": xp.astype(priv, xp.float32),
         }
         if self.cfg.camera is not None:
-            out["image"] = self.images(ids)
+            out["image"] = self.images(image_ids)
         return out
 
     def images(self, ids=None) -> np.ndarray:
-        """uint8 (n, H, W, 3) images of the current state (zeros when vision is masked)."""
+        """uint8 (n, H, W, 3) images of the current state (zeros when vision is masked). With array_backend
+        "torch" a uint8 torch tensor on the Warp device, drawn there by the warp renderer from the device state
+        (`WarpBatchRenderer.device_batch`): the same layout and pixels as the numpy path, no host copy."""
+        if self._device_mode:
+            return self._device_images(ids)
         n = self.num_envs if ids is None else len(ids)
         if self.renderer is None:  # masked vision: the benchmark feeds zeros and skips the camera
             return np.zeros((n, self.cfg.image_size, self.cfg.image_size, 3), np.uint8)
         mp = self.sim.mocap_pos if self.sim.mocap_pos is not None else None
         mq = self.sim.mocap_quat if self.sim.mocap_quat is not None else None
         return self.renderer.render(self.sim.qpos, mp, mq, ids).copy()
+
+    def _device_images(self, ids=None):
+        import torch
+
+        if self.renderer is None:  # masked vision: zeros on the device
+            n = self.num_envs if ids is None else len(ids)
+            return torch.zeros((n, self.cfg.image_size, self.cfg.image_size, 3), dtype=torch.uint8,
+                               device=self.sim.qpos.device)
+        # the device state is current here: `WarpSim.step` ends with a forward, resets and set_state run one
+        return self.renderer.device_batch(ids, sync=False)
 
     def segmentation(self, i: int = 0) -> np.ndarray:
         """(H, W) class map of env i from the env's camera: 0 background, 1 hand, 2 object."""

@@ -9,12 +9,16 @@ both sides alike); medians over ``--rounds``:
   the clock stops after the device has finished. A further pass per round times `sim.step` inside the env
   steps, which gives the time per policy step spent beyond the physics (``us_per_step_beyond_physics``; in
   numpy mode the host mirror copies are part of `sim.step`).
+* ``resets`` (``--reset-baseline REV``): torch mode of this tree against torch mode at git revision REV (its
+  ``src/vtdexmanip`` exported and imported as for ``cpu``), episodes cut to ``--reset-episode`` steps and the
+  worlds' step counters staggered, so that worlds / episode of them reset in every step: at REV the resets ran
+  the numpy reset code on the host and uploaded the rows; here they run on the device.
 * ``cpu``: the default path (cpu back end, numpy) of this tree against the same env and task classes at git
   revision ``--baseline`` (its ``src/vtdexmanip`` exported with ``git archive`` and imported under another
   package name), to show that the torch mode left the numpy path's speed alone.
 
     OMP_NUM_THREADS=1 python benchmarks/device_env.py [--task bottle_cap] [--device cpu] [--worlds 64]
-        [--baseline 15b82e4]
+        [--baseline 15b82e4] [--reset-baseline 0011fe3 --reset-episode 4]
 
 Prints one JSON object (with the load average: on a busy machine only the ratios are meaningful).
 """
@@ -134,6 +138,85 @@ def warp_modes(args) -> dict:
     return out
 
 
+def reset_path(args, tmp: Path) -> dict:
+    """Torch mode with frequent resets: this tree against revision ``--reset-baseline`` (see the docstring)."""
+    import dataclasses
+
+    import torch
+    import warp as wp
+
+    name = baseline_package(args.reset_baseline, tmp)
+    old_base = importlib.import_module(f"{name}.tasks.base")
+    task = make_task(args.task, overrides={"episode_length": args.reset_episode})
+    module = type(task).__module__.rsplit(".", 1)[1]
+    old_cls = getattr(importlib.import_module(f"{name}.tasks.{module}"), type(task).__name__)
+    old_task = old_cls(dataclasses.replace(old_cls.default_config(), episode_length=args.reset_episode))
+    device = str(wp.get_device(args.device))
+    cfg = dict(num_envs=args.worlds, seed=0, nthread=args.nthread, backend="warp", device=device,
+               array_backend="torch")
+    envs = {"this_tree": VTDexEnv(task, EnvConfig(**cfg)),
+            "baseline": old_base.VTDexEnv(old_task, old_base.EnvConfig(**cfg))}
+    tdev = envs["this_tree"].sim.qpos.device
+    acts = torch.as_tensor(_actions(args.worlds, envs["this_tree"].num_actions, args.steps + 1), device=tdev)
+    for env in envs.values():
+        env.reset(seed=0)
+        env.progress_buf[:] = torch.arange(args.worlds, device=tdev) % args.reset_episode  # staggered episodes
+    resets = []
+    env = envs["this_tree"]
+    for a in acts[:args.reset_episode]:
+        *_, info = env.step(a)
+        resets.append(len(info["episode"]["ids"]) if "episode" in info else 0)
+
+    def sync():
+        if tdev.type == "cuda":
+            torch.cuda.synchronize(tdev)
+
+    res = interleaved({k: (e, acts, sync) for k, e in envs.items()}, args.rounds)
+    # the reset of one step's finished worlds alone (`_reset_envs`: the baseline's takes host ids, this tree's
+    # the device index tensor the step hands it), interleaved, median over rounds of 20 calls
+    n = max(1, args.worlds // args.reset_episode)
+    ids = {"this_tree": torch.arange(n, device=tdev) * args.reset_episode,
+           "baseline": np.arange(n) * args.reset_episode}
+    per_reset = {k: [] for k in envs}
+    for _ in range(args.rounds):
+        for k, e in envs.items():
+            sync()
+            t0 = time.perf_counter()
+            for _ in range(20):
+                e._reset_envs(ids[k])
+            sync()
+            per_reset[k].append(1e6 * (time.perf_counter() - t0) / 20)
+    # the reset's state writes without the forward: this tree's `_reset_sim_rows` on the device; the baseline's
+    # on its host stage plus the upload of those rows (its `_reset_envs_device` less the forward)
+    def old_writes(e, i):
+        sim = e.sim
+        e.sim = sim.host_stage
+        try:
+            e._reset_sim_rows(i)
+        finally:
+            e.sim = sim
+        sim.upload(i)
+
+    writes = {"this_tree": lambda e, i: e._reset_sim_rows(i), "baseline": old_writes}
+    per_write = {k: [] for k in envs}
+    for _ in range(args.rounds):
+        for k, e in envs.items():
+            sync()
+            t0 = time.perf_counter()
+            for _ in range(20):
+                writes[k](e, ids[k])
+            sync()
+            per_write[k].append(1e6 * (time.perf_counter() - t0) / 20)
+    out = {"task": args.task, "device": device, "worlds": args.worlds, "episode_length": args.reset_episode,
+           "us_per_reset_writes": {k: round(statistics.median(v), 1) for k, v in per_write.items()},
+           "resets_per_step": statistics.mean(resets), "steps": args.steps, "baseline": args.reset_baseline,
+           "env_steps_per_s": res, "this_over_baseline": res["this_tree"]["median"] / res["baseline"]["median"],
+           "us_per_reset_of_one_step": {k: round(statistics.median(v), 1) for k, v in per_reset.items()}}
+    for env in envs.values():
+        env.close()
+    return out
+
+
 def baseline_package(rev: str, dest: Path) -> str:
     """Export `src/vtdexmanip` at git revision `rev` into `dest` as package ``vtdexmanip_<rev>``; its name."""
     tar = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "src/vtdexmanip"], check=True,
@@ -181,11 +264,19 @@ def main(argv=None) -> int:
     p.add_argument("--cpu-envs", type=int, default=64)
     p.add_argument("--cpu-steps", type=int, default=200)
     p.add_argument("--skip-cpu", action="store_true")
+    p.add_argument("--skip-warp", action="store_true")
+    p.add_argument("--reset-baseline", default=None,
+                   help="git revision whose torch mode reset on the host (0011fe3): run the resets comparison")
+    p.add_argument("--reset-episode", type=int, default=4, help="episode length of the resets comparison")
     args = p.parse_args(argv)
     out = {"host": platform.processor() or platform.machine(), "cores": os.cpu_count(),
            "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "loadavg_before": os.getloadavg()}
     with contextlib.redirect_stdout(sys.stderr):  # Warp's kernel-load lines: stdout holds only the JSON
-        out["warp"] = warp_modes(args)
+        if not args.skip_warp:
+            out["warp"] = warp_modes(args)
+        if args.reset_baseline:
+            with tempfile.TemporaryDirectory() as tmp:
+                out["resets"] = reset_path(args, Path(tmp))
         if not args.skip_cpu:
             with tempfile.TemporaryDirectory() as tmp:
                 out["cpu"] = cpu_path(args, Path(tmp))

@@ -6,9 +6,14 @@ float64 like the numpy mode, so both step the same physics and the state must ag
 (measured: bit for bit); observations and rewards are computed in float32 on tensors and in float64 on numpy,
 so they agree within `TOL`. Episodes are cut to 8 steps and two worlds start at the task's success and its
 failure / termination condition (`EDGES`: world 1 succeeds and world 2 is terminated on the first step, checked),
-so that latching, termination, truncation and the autoreset path (numpy reset code on the host, rows uploaded)
-are compared too, and at step 13 a NaN velocity makes one world unstable in both. Every run
-prints the tolerances and the measured differences.
+so that latching, termination, truncation and the autoreset path (in torch mode on the device) are compared
+too, and at step 13 a NaN velocity makes one world unstable in both. The torch mode's resets draw from a
+`torch.Generator` on the device, other numbers than the numpy mode's Generator: for these comparisons the
+torch-mode env draws its reset noise from its own numpy Generator instead (`_replay_numpy_draws`: the same
+numbers, copied to the device), so that the device reset code computes from the same draws with the noise on.
+`test_device_reset` checks the device generator itself: without noise both modes reset to the same state, with
+noise its draws lie in each task's ranges, differ between worlds, repeat for a seed, stay on the device and
+are restored by set_state. Every run prints the tolerances and the measured differences.
 
 The errors for a back end or task without torch support need no kernels and run in `make test`; the rest is
 marked `warp` (`make test-gpu-parity`; kernel compilation on the first run, cache in ~/.cache/warp).
@@ -100,12 +105,23 @@ def _actions(seed: int = 3, num_actions: int = 20) -> np.ndarray:
     return np.stack(out)
 
 
-def _make(mode: str, action_ema: float = 1.0, task: str = "bottle_cap") -> VTDexEnv:
+def _make(mode: str, action_ema: float = 1.0, task: str = "bottle_cap", reset_noise: bool = True,
+          episode: int = EPISODE) -> VTDexEnv:
     names = make_task(task).object_names("seen")[:NUM_ENVS]
     cfg = EnvConfig(num_envs=NUM_ENVS, objects=tuple(names), seed=0, nthread=1, backend="warp", device="cpu",
-                    array_backend=mode, action_ema=action_ema)
+                    array_backend=mode, action_ema=action_ema, reset_noise=reset_noise)
     cfg.tactile.hysteresis = (0.005, 0.02)  # tactile state carried over time (and reset) on the device
-    return VTDexEnv(make_task(task, overrides={"episode_length": EPISODE}), cfg)
+    return VTDexEnv(make_task(task, overrides={"episode_length": episode}), cfg)
+
+
+def _replay_numpy_draws(env: VTDexEnv) -> None:
+    """Make a torch-mode env draw its reset noise from its numpy Generator (``env.rng``, seeded, saved and
+    restored like the numpy mode's, otherwise unused in torch mode), copied to the device: the numpy mode's
+    numbers, in the order the shared reset code asks for them, for comparisons of the reset computations."""
+    import torch
+
+    device = env.sim.qpos.device
+    env.uniform = lambda low, high, shape: torch.as_tensor(env.rng.uniform(low, high, size=shape), device=device)
 
 
 def _start(env: VTDexEnv, state: dict) -> None:
@@ -132,6 +148,7 @@ def test_torch_mode_matches_numpy_mode(task, capsys):
 
     envs = {mode: _make(mode, task=task) for mode in ("numpy", "torch")}
     ref, dev = envs["numpy"], envs["torch"]
+    _replay_numpy_draws(dev)
     ref.reset(seed=0)
     state = ref.get_state()
     EDGES[task](ref.task, state["sim"])  # world 1 at its success condition, world 2 at its termination condition
@@ -259,6 +276,7 @@ def test_torch_mode_with_several_structure_groups(monkeypatch):
     monkeypatch.setattr(warp_sim, "structure_groups", split)
     envs = {mode: _make(mode, action_ema=0.5) for mode in ("numpy", "torch")}
     ref, dev = envs["numpy"], envs["torch"]
+    _replay_numpy_draws(dev)
     assert dev.sim.ngroups == 2 and not dev.sim._dense
     assert dev.sim.qpos.data_ptr() not in {a.ptr for a in dev.sim.device_arrays("qpos")}
     obs_n, _ = ref.reset(seed=0)
@@ -273,6 +291,138 @@ def test_torch_mode_with_several_structure_groups(monkeypatch):
     for k in on:
         np.testing.assert_allclose(on[k], _np(ot[k]), atol=TOL["obs"], rtol=0, err_msg=k)
     np.testing.assert_allclose(rn, _np(rt), atol=TOL["reward"], rtol=0)
+    ref.close()
+    dev.close()
+
+
+def _snapshot(env: VTDexEnv) -> dict[str, np.ndarray]:
+    """`_sim_state` as copies (the numpy mode's are the sim's own arrays)."""
+    return {k: v.copy() for k, v in _sim_state(env).items()}
+
+
+@pytest.mark.warp
+@pytest.mark.parametrize("task", TASKS)
+def test_device_reset(task, monkeypatch, capsys):
+    """The torch mode's reset on the device with its own generator (`VTDexEnv.reset_rng`).
+
+    (a) ``reset_noise=False``: the same state as the numpy mode's reset, after a full reset and after a reset
+    of two of the four worlds (handover's goal orientation is drawn even then, its one random quantity: a unit
+    quaternion there). (b) noise on: the draws lie in the task's ranges (hand q in its interval, qdot within
+    +-v, mount noise, object xy / yaw, hand-over position noise), differ between worlds, repeat for the same
+    seed and change with another, go through no host copy (Tensor.cpu / Tensor.numpy raise meanwhile), and a
+    set_state replays them exactly (it restores the generator: without its saved state the replay differs)."""
+    pytest.importorskip("mujoco_warp")
+    import torch
+
+    ref, dev = (_make(mode, task=task, reset_noise=False, episode=2) for mode in ("numpy", "torch"))
+    assert isinstance(dev.reset_rng, torch.Generator) and ref.reset_rng is ref.rng
+    goal_quat = dev.task.goal_mocap if task == "handover" else None
+
+    def compare(label):
+        sn, st = _snapshot(ref), _snapshot(dev)
+        if goal_quat is not None:
+            q = st["mocap_quat"][:, goal_quat]
+            np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
+            for s in (sn, st):
+                s["mocap_quat"][:, goal_quat] = 0.0
+        worst = max(float(np.abs(sn[k] - st[k]).max()) for k in sn)
+        assert worst <= TOL["state"], (label, {k: float(np.abs(sn[k] - st[k]).max()) for k in sn})
+        return worst
+
+    ref.reset(seed=0)
+    dev.reset(seed=0)
+    worst = compare("full reset")
+    free = _snapshot(ref)  # the noise-free reset state
+    step = np.full((NUM_ENVS, ref.num_actions), 0.5, np.float32)
+    ref.step(step)
+    dev.step(torch.as_tensor(step))  # episode length 2: no reset yet
+    stepped = _snapshot(ref)["qpos"]
+    ref._reset_envs(np.array([1, 3]))
+    dev._reset_envs(torch.tensor([1, 3]))
+    worst = max(worst, compare("reset of worlds 1 and 3"))
+    after = _snapshot(ref)["qpos"]
+    np.testing.assert_array_equal(after[[0, 2]], stepped[[0, 2]])  # the other worlds are left alone
+    assert np.abs(after[[1, 3]] - stepped[[1, 3]]).max() > 1e-3  # the reset worlds went back
+
+    # (b) with noise: ranges of the draws
+    dev.cfg.reset_noise = True
+    dev.reset(seed=0)
+    st = _snapshot(dev)
+    cfg = dev.task.config
+    lo, hi = dev.hand_lo, dev.hand_hi
+    umin = -1.0 if task == "handover" else 0.0
+    q = st["qpos"][:, dev.hand_qadr]
+    q_lo = np.clip(cfg.hand_q_interval * (lo + (hi - lo) * umin), lo, hi)
+    q_hi = np.clip(cfg.hand_q_interval * hi, lo, hi)
+    eps = 1e-6
+    assert np.all(q >= q_lo - eps) and np.all(q <= q_hi + eps), (q, q_lo, q_hi)
+    qd = st["qvel"][:, dev.hand_dadr]
+    assert np.all(np.abs(qd) <= cfg.hand_v_interval + eps)  # the free-object tasks' interval is 0
+    moved = np.abs(q - free["qpos"][:, dev.hand_qadr]).max(axis=1)
+    assert np.all(moved > 0), moved
+    v = cfg.hand_v_interval > 0
+    for i in range(NUM_ENVS):  # every world drew its own numbers
+        for j in range(i):
+            assert not np.allclose(q[i], q[j]) and not (v and np.allclose(qd[i], qd[j])), (i, j)
+    checked = ["hand q"] + (["hand qdot"] if v else [])
+    if getattr(cfg, "hand_root_noise", 0.0) > 0:
+        mount = int(dev.mocap_ids["rh/"])
+        d = st["mocap_pos"][:, mount] - free["mocap_pos"][:, mount]
+        assert np.all(np.abs(d) <= cfg.hand_root_noise + eps) and np.all(np.abs(d).max(axis=1) > 0), d
+        checked.append("mount noise")
+    if task in ("table_reorient", "inhand_reorient", "handover"):
+        oq = dev.task.obj_q
+        d = st["qpos"][:, oq:oq + 3] - free["qpos"][:, oq:oq + 3]
+        quat = st["qpos"][:, oq + 3:oq + 7]
+        np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-6)
+        if task == "handover":
+            assert np.all(np.abs(d) <= cfg.position_noise + eps) and np.all(np.abs(d).max(axis=1) > 0), d
+            checked.append("object position noise")
+        else:
+            assert np.all(np.abs(d[:, :2]) <= cfg.xy_noise + eps) and np.all(np.abs(d[:, 2]) <= eps), d
+            assert np.all(np.abs(d[:, :2]).max(axis=1) > 0), d
+            # yaw_quat(yaw) = (cos(yaw / 2), 0, 0, sin(yaw / 2)): yaw in [-pi, pi] <=> w >= 0
+            assert np.all(np.abs(quat[:, 1:3]) <= eps) and np.all(quat[:, 0] >= -eps), quat
+            yaw = 2.0 * np.arctan2(quat[:, 3], quat[:, 0])
+            assert np.all(np.abs(yaw) <= np.pi + eps) and len(set(np.round(yaw, 6))) == NUM_ENVS, yaw
+            checked.append("object xy and yaw")
+        assert len({tuple(np.round(r, 6)) for r in quat}) == NUM_ENVS
+    dev.reset(seed=0)
+    again = _snapshot(dev)
+    for k in st:
+        np.testing.assert_array_equal(st[k], again[k], err_msg=f"seed 0 twice: {k}")
+    dev.reset(seed=1)
+    assert not np.allclose(_snapshot(dev)["qpos"][:, dev.hand_qadr], q)
+
+    # steps with resets (episode length 2) on the device: no host copy; set_state replays them exactly
+    dev.reset(seed=0)
+    acts = torch.as_tensor(_actions(num_actions=dev.num_actions)[:4])
+    snap = dev.get_state()
+    assert isinstance(snap["reset_rng"], torch.Tensor) and snap["reset_rng"].device.type == "cpu"
+
+    def host_copy(*args, **kwargs):
+        raise AssertionError("a host copy in a torch-mode step")
+
+    with monkeypatch.context() as m:
+        m.setattr(torch.Tensor, "cpu", host_copy)
+        m.setattr(torch.Tensor, "numpy", host_copy)
+        first = []
+        for a in acts:
+            obs, reward, terminated, truncated, info = dev.step(a)
+            first.append((obs["proprio"], reward, dev.sim.qpos.clone()))
+    assert bool(truncated.all()) and "episode" in info  # the last step reset every world
+    dev.set_state(snap)
+    for a, (p1, r1, q1) in zip(acts, first):
+        obs, reward, *_ = dev.step(a)
+        assert torch.equal(p1, obs["proprio"]) and torch.equal(r1, reward) and torch.equal(q1, dev.sim.qpos)
+    stale = {k: v for k, v in snap.items() if k != "reset_rng"}  # the generator left where it is
+    dev.set_state(stale)
+    for a in acts:
+        dev.step(a)
+    assert not torch.equal(dev.sim.qpos, first[-1][2])
+    with capsys.disabled():
+        print(f"\n[device reset] {task}: no-noise reset vs numpy mode max |diff| {worst:.2e} (tolerance "
+              f"{TOL['state']}); noise ranges checked: {', '.join(checked)}")
     ref.close()
     dev.close()
 

@@ -2,10 +2,12 @@
 
 Method t (tactile + proprio) on BottleCap, warp back end on Warp's CPU device, 8 worlds, 8 steps per env and
 episodes cut to 5 steps (``task_set``) so that episodes finish inside every iteration: a torch-mode run trains,
-writes history and checkpoints, resumes bit for bit, and `evaluate` reads it; the same seed in numpy mode gives
-the same first iteration within float32 round-off (tactile noise is off by default, so both draw nothing from
-their different noise sources; the numpy mode computes observations and rewards in float64, the torch mode in
-float32). Every run prints the measured differences.
+writes history and checkpoints, resumes bit for bit (the torch mode's resets draw from a generator on the device,
+which the checkpoint restores), and `evaluate` reads it; the same seed in numpy mode gives the same first
+iteration within float32 round-off when the torch mode's resets are fed the numpy mode's draws (its own device
+generator draws other numbers; tactile noise is off by default, so both draw nothing from their different noise
+sources; the numpy mode computes observations and rewards in float64, the torch mode in float32). Every run
+prints the measured differences.
 
 The option's error (torch with the cpu back end) needs no kernels and runs in `make test`; the rest is marked
 `warp` (`make test-gpu-parity`).
@@ -96,7 +98,17 @@ def test_torch_mode_run_trains_resumes_and_evaluates(tmp_path, tiny):
 
 
 @pytest.mark.warp
-def test_numpy_and_torch_mode_agree_on_the_first_iteration(tmp_path, tiny):
+def test_numpy_and_torch_mode_agree_on_the_first_iteration(tmp_path, tiny, monkeypatch):
+    from vtdexmanip.tasks.base import VTDexEnv
+
+    numpy_draws = VTDexEnv.uniform
+
+    def replay(env, low, high, shape):  # torch mode: the numpy mode's reset draws (env.rng), copied to the device
+        if env.array_backend != "torch":
+            return numpy_draws(env, low, high, shape)
+        return torch.as_tensor(env.rng.uniform(low, high, size=shape), device=env.sim.qpos.device)
+
+    monkeypatch.setattr(VTDexEnv, "uniform", replay)
     rows = {}
     for mode in ("numpy", "torch"):
         train(_cfg(tmp_path / mode, mode, 1), quiet=True)

@@ -32,9 +32,8 @@ from them after (device-side copies, no host round trip). Overflow flags are cou
 names the overflowed buffer needs a host read and is left out: the env reports such worlds as unstable).
 `reset(ids)` writes each world's defaults from device copies. On a GPU, Warp's launches and the torch work
 around them are ordered on the device (stream waits both ways, no host synchronisation; not yet run on a
-GPU). For reset code that is numpy (the tasks' resets), `host_stage` holds float64 host arrays of the same
-shapes in which the rows of the envs being reset are computed, and `upload(ids)` copies those rows to the
-device (host -> device, at resets only).
+GPU). The env's reset code writes the rows of the envs it resets in these tensors directly (an index tensor
+on the device), so nothing of a reset goes through host memory either.
 """
 
 from __future__ import annotations
@@ -387,23 +386,6 @@ class WarpSim:
         """Zero-copy torch tensors of `device_arrays(name)` (`wp.to_torch`), on the Warp device."""
         return [self.wp.to_torch(a) for a in self.device_arrays(name)]
 
-    @property
-    def host_stage(self) -> "HostStage":
-        """("torch" mode) host arrays in which numpy reset code computes the rows of the envs it resets."""
-        return self._stage
-
-    def upload(self, ids) -> None:
-        """("torch" mode) copy rows `ids` of the host stage's state (`PUSHED`) to the device state."""
-        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
-        if ids.size == 0:
-            return
-        torch = self._torch
-        ids_t = torch.as_tensor(ids, device=self._tdevice)
-        for name in PUSHED:
-            dst = self._dev[name]
-            if dst.numel():
-                dst[ids_t] = torch.as_tensor(self._host[name][ids]).to(device=self._tdevice, dtype=dst.dtype)
-
     # -- internals -----------------------------------------------------------------------------------
     def _init_device_state(self) -> None:
         import torch
@@ -439,7 +421,6 @@ class WarpSim:
         if self.model.nmocap:
             self._defaults["mocap_pos"] = torch.as_tensor(self._mocap_pos0, device=self._tdevice).to(d["mocap_pos"].dtype)
             self._defaults["mocap_quat"] = torch.as_tensor(self._mocap_quat0, device=self._tdevice).to(d["mocap_quat"].dtype)
-        self._stage = HostStage(self)
 
     @contextlib.contextmanager
     def _warp_after_torch(self):
@@ -530,21 +511,3 @@ class WarpSim:
                 warnings.warn(f"warp back end: buffer overflow {kinds} in world(s) {bad[:10].tolist()}; raise "
                               "EnvConfig.warp_nconmax / warp_njmax (WarpSim(nconmax=..., njmax=...))",
                               RuntimeWarning, stacklevel=3)
-
-
-class HostStage:
-    """("torch" mode) float64 host arrays with the sim's shapes, where numpy reset code writes the rows of the
-    envs it resets (`WarpSim.upload` then copies those rows to the device). It offers the part of the back-end
-    interface that reset code uses: `reset(ids)` (each world's defaults, as `WarpSim.reset`), qpos, qvel, ctrl,
-    mocap_pos, mocap_quat, model, models, nsim. Only the rows being reset hold meaningful values."""
-
-    def __init__(self, sim: WarpSim):
-        self._sim = sim
-        self.model, self.models, self.nsim = sim.model, sim.models, sim.nsim
-        h = sim._host
-        self.qpos, self.qvel, self.ctrl = h["qpos"], h["qvel"], h["ctrl"]
-        self.mocap_pos = h["mocap_pos"] if sim.model.nmocap else None
-        self.mocap_quat = h["mocap_quat"] if sim.model.nmocap else None
-
-    def reset(self, ids) -> None:
-        self._sim._reset_host(ids)

@@ -77,6 +77,9 @@ class EnvConfig:
 
 ARRAY_BACKENDS = ("numpy", "torch")
 
+RESET_STREAM = 0x5E7
+"""Seed-sequence key of the torch mode's reset generator (`VTDexEnv.reset_rng`), apart from the tactile noise's."""
+
 
 SHARED_TERMS = ("action", "success")
 """Reward terms the env computes for every task; a task uses one by giving it a scale in ``reward_scales``."""
@@ -212,12 +215,16 @@ class VTDexEnv(VectorEnv):
     camera): the task and env code run on the warp back end's device state (`WarpSim(arrays="torch")`), so
     actions go in and observations, rewards, terminated / truncated, ``info`` flags and reward terms come out
     as torch tensors on the Warp device; nothing goes through host memory per step except up to three scalar
-    reads that decide on exceptional paths (non-finite actions, an unstable world, an episode that ended).
+    reads that decide on exceptional paths (non-finite actions, an unstable world, an episode that ended) and,
+    when an episode ended, the `nonzero` that gives the finished envs' ids (data-dependent length).
     The joint targets are computed in float64 as on the numpy path, so both modes write the same float32
     controls and step the same physics; observations and rewards are computed in float32 (Warp's dtype)
-    instead of float64. Resets run the numpy reset code on the host, with the same numpy RNG draws as the
-    numpy path, into `WarpSim.host_stage`, and upload the rows of the reset envs (`WarpSim.upload`);
-    tactile noise then comes from a `torch.Generator` on the device (other draws than numpy's).
+    instead of float64. Resets run on the device too: the same reset code (`hand_state_reset`,
+    `hand_root_noise`, each task's `reset`, written through `vtdexmanip.xp`) writes the rows of the finished
+    envs (a device index tensor) in the device tensors, computing in float64 like the numpy path; its random
+    draws (`uniform`) come from `reset_rng`, a `torch.Generator` on the device seeded from the env's seed, so
+    they are other draws than the numpy path's (with ``reset_noise=False`` both modes reset to the same
+    state). Tactile noise comes from a second `torch.Generator` on the device.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
@@ -261,6 +268,7 @@ class VTDexEnv(VectorEnv):
 
         self._resolve_hand()
         self.rng = np.random.default_rng(cfg.seed)
+        self.reset_rng = self._reset_generator(cfg.seed)
         self.tactile_model = TactileModel(self.num_envs, NUM_PADS, cfg.tactile, rng=self._tactile_rng(cfg.seed))
         if self._device_mode:
             self._init_device_buffers()
@@ -336,7 +344,14 @@ class VTDexEnv(VectorEnv):
         """A constant of setup or reset (index array, per-env value) where the task code computes: with
         array_backend "numpy" `np.asarray(x)` (`x` itself for an array); with "torch" a tensor on the sim's
         device: integers int64, booleans bool, floating values in the state's dtype (float32), or `dtype`
-        (a torch dtype). A host -> device copy: not for per-step data."""
+        (a torch dtype). A host -> device copy: not for per-step data (a tensor on the device stays there)."""
+        if self._device_mode:
+            import torch
+
+            if isinstance(x, torch.Tensor):  # reset ids from the step: already on the device, no host copy
+                if dtype is None:
+                    dtype = x.dtype if x.dtype in (torch.bool, torch.int64) or x.is_floating_point() else torch.int64
+                return x.to(device=self.sim.qpos.device, dtype=dtype)
         a = np.asarray(x)
         if not self._device_mode:
             return a
@@ -345,6 +360,51 @@ class VTDexEnv(VectorEnv):
         if dtype is None:
             dtype = torch.bool if a.dtype == bool else torch.int64 if a.dtype.kind in "iu" else self.sim.qpos.dtype
         return torch.as_tensor(a, device=self.sim.qpos.device).to(dtype)
+
+    def reset_constant(self, x):
+        """A host constant of the reset code (per-env start poses, joint limits) where that code computes:
+        numpy `np.asarray(x)` (the array itself); "torch" a tensor on the device, floating values in float64
+        (the reset code computes in float64 in both modes and the state's dtype rounds once, on writing)."""
+        if not self._device_mode:
+            return np.asarray(x)
+        import torch
+
+        return self.on_device(x, torch.float64 if np.asarray(x).dtype.kind == "f" else None)
+
+    def to_state(self, x):
+        """A value the reset code computed (float64), in the state's dtype for writing into it: numpy `x`
+        itself (the host state is float64); "torch" the tensor cast to the state's float32 (torch's index
+        assignment needs equal dtypes; the float64 result rounds once, as the numpy path's values did when
+        they were uploaded)."""
+        return x if not self._device_mode else x.to(self.sim.qpos.dtype)
+
+    def reset_zeros(self, shape):
+        """float64 zeros of `shape` where the reset code computes (numpy: ``np.zeros(shape)``)."""
+        if not self._device_mode:
+            return np.zeros(shape)
+        import torch
+
+        return torch.zeros(shape, dtype=torch.float64, device=self.sim.qpos.device)
+
+    def uniform(self, low: float, high: float, shape) -> np.ndarray:
+        """Reset noise U[low, high) of `shape` (float64): numpy ``self.rng.uniform(low, high, size=shape)``, the
+        numpy path's draws as before; "torch" from `reset_rng` on the device (other draws, same distribution)."""
+        if not self._device_mode:
+            return self.rng.uniform(low, high, size=shape)
+        import torch
+
+        u = torch.rand(tuple(shape), generator=self.reset_rng, dtype=torch.float64, device=self.sim.qpos.device)
+        return low + (high - low) * u
+
+    def _reset_generator(self, seed: int):
+        """The reset noise source: the env's numpy Generator, or in "torch" mode a torch.Generator on the device,
+        seeded from `seed` through its own stream (not the tactile noise's generator, which takes `seed` itself)."""
+        if not self._device_mode:
+            return self.rng
+        import torch
+
+        stream = np.random.SeedSequence([int(seed), RESET_STREAM]).generate_state(1, np.uint64)[0]
+        return torch.Generator(device=self.sim.qpos.device).manual_seed(int(stream >> np.uint64(1)))
 
     def _tactile_rng(self, seed: int):
         """The tactile noise source: the env's numpy Generator, or in "torch" mode (with noise) a
@@ -404,6 +464,16 @@ class VTDexEnv(VectorEnv):
         self._hand_lo_d, self._hand_hi_d = self.on_device(self.hand_lo), self.on_device(self.hand_hi)
         self._act_ids_d, self._touch_adr_d = self.on_device(self.act_ids), self.on_device(self.touch_adr)
         self._tip_site_ids_d, self._object_index_d = self.on_device(self.tip_site_ids), self.on_device(self.object_index)
+        # where the reset code indexes and computes (float64 in both modes): the host arrays or device copies
+        self._hand_qadr_r, self._hand_dadr_r = self._hand_qadr_d, self._hand_dadr_d
+        self._hand_lo_r, self._hand_hi_r = self.reset_constant(self.hand_lo), self.reset_constant(self.hand_hi)
+        joint_of_act = m.actuator_trnid[self.act_ids, 0]
+        self._act_ids_r, self._act_qadr_r = self._act_ids_d, self.on_device(m.jnt_qposadr[joint_of_act])
+        self._ctrl_lo_r, self._ctrl_hi_r = self.reset_constant(self.ctrl_lo), self.reset_constant(self.ctrl_hi)
+        self._mocap_home_r = {p: (self.reset_constant(pos), self.reset_constant(quat))
+                              for p, (pos, quat) in self.mocap_home.items()}
+        if self._device_mode:  # float64 mount positions of the last reset (`place_mount`)
+            self._mount_pos64 = {p: self.reset_constant(pos).clone() for p, (pos, _quat) in self.mocap_home.items()}
         if self._device_mode:  # targets in float64, as on the numpy path: both write the same float32 controls
             import torch
 
@@ -414,6 +484,7 @@ class VTDexEnv(VectorEnv):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.rng = np.random.default_rng(seed)
+            self.reset_rng = self._reset_generator(seed)
             self.tactile_model.rng = self._tactile_rng(seed)
         self._reset_envs(np.arange(self.num_envs))
         self._obs = self._observe()
@@ -507,7 +578,7 @@ class VTDexEnv(VectorEnv):
             "unstable": unstable,
             "unstable_resets": self.unstable_resets,
         }
-        if bool(xp.any(done)):  # a scalar read; resets run on the host (class docstring)
+        if bool(xp.any(done)):  # a scalar read: info["episode"] exists only in steps in which an episode ended
             rows = xp.reshape(xp.nonzero(done)[0], (-1,))
             info["final_obs"] = self._copy_obs(obs)
             info["_final_obs"] = xp.asarray(done, copy=True)
@@ -520,9 +591,8 @@ class VTDexEnv(VectorEnv):
                 "object": self._object_index_d[rows],
                 "unstable": unstable[rows],
             }
-            ids = rows.cpu().numpy()
-            self._reset_envs(ids)
-            fresh = self._observe(ids)
+            self._reset_envs(rows)  # on the device (the class docstring)
+            fresh = self._observe(rows)
             for key in obs:
                 obs[key][rows] = fresh[key]
         self._obs = obs
@@ -636,10 +706,10 @@ class VTDexEnv(VectorEnv):
         return bad
 
     def _reset_envs(self, ids: np.ndarray) -> None:
-        ids = np.asarray(ids)
         if self._device_mode:
-            self._reset_envs_device(ids)
+            self._reset_envs_device(self.on_device(ids))
             return
+        ids = np.asarray(ids)
         self._reset_sim_rows(ids)
         self.sim.forward(ids)
         self._warnings[ids] = self.sim.warning_counts()[ids]
@@ -650,27 +720,31 @@ class VTDexEnv(VectorEnv):
         self.last_actions[ids] = 0.0
         self.tactile_model.reset(ids)
 
-    def _reset_sim_rows(self, ids: np.ndarray) -> None:
-        """The sim state of a reset: model defaults, hand mounts at home, then the task's reset (numpy code)."""
+    def _reset_sim_rows(self, ids) -> None:
+        """The sim state of a reset: model defaults, hand mounts at home, then the task's reset (numpy arrays
+        or, with array_backend "torch", a device index tensor and the device state; vtdexmanip.xp)."""
         self.sim.reset(ids)
-        for prefix, mocap in self.mocap_ids.items():
-            pos, quat = self.mocap_home[prefix]
-            self.sim.mocap_pos[ids, mocap] = pos[ids]
-            self.sim.mocap_quat[ids, mocap] = quat[ids]
+        for prefix in self.mocap_ids:
+            pos, quat = self._mocap_home_r[prefix]
+            self.place_mount(ids, prefix, pos[ids], quat[ids])
         self.task.reset(self, ids)
 
-    def _reset_envs_device(self, ids: np.ndarray) -> None:
-        """array_backend "torch": the numpy reset code writes the rows `ids` on the host (`WarpSim.host_stage`, the
-        numpy path's RNG draws), which are uploaded; then the forward and the buffers on the device."""
+    def place_mount(self, ids, prefix: str, pos, quat) -> None:
+        """Put the mocap mount of hand `prefix` of the envs `ids` at `pos` (n, 3) / `quat` (n, 4) (reset code).
+        "torch" mode also keeps `pos` in float64, so that `hand_root_noise` adds its noise to the float64
+        position as the numpy path does (not to its float32 rounding)."""
+        m = int(self.mocap_ids[prefix])
+        self.sim.mocap_pos[ids, m] = self.to_state(pos)
+        self.sim.mocap_quat[ids, m] = self.to_state(quat)
+        if self._device_mode:
+            self._mount_pos64[prefix][ids] = pos
+
+    def _reset_envs_device(self, rows) -> None:
+        """array_backend "torch": the reset of the envs `rows` (int64 tensor on the device) on the device state,
+        then the forward and the buffers; no host copy."""
         sim = self.sim
-        self.sim = sim.host_stage
-        try:
-            self._reset_sim_rows(ids)
-        finally:
-            self.sim = sim
-        sim.upload(ids)
-        sim.forward(ids)
-        rows = self.on_device(ids)
+        self._reset_sim_rows(rows)
+        sim.forward(rows)
         self._warnings[rows] = sim.warning_counts()[rows].to(self._warnings.dtype)
         self.progress_buf[rows] = 0
         self.success_buf[rows] = False
@@ -680,26 +754,33 @@ class VTDexEnv(VectorEnv):
         self.tactile_model.reset(rows)
 
     def hand_state_reset(self, ids, q_interval: float, v_interval: float, signed: bool = False) -> None:
-        """The benchmark's hand reset: q = interval * (lo + (hi - lo) * U), qdot = v_interval * U[-1, 1]."""
-        n = len(ids)
-        u = self.rng.uniform(-1.0 if signed else 0.0, 1.0, size=(n, len(self.hand_qadr)))
-        q = q_interval * (self.hand_lo + (self.hand_hi - self.hand_lo) * u) if self.cfg.reset_noise else \
-            np.zeros((n, len(self.hand_qadr)))
-        q = np.clip(q, self.hand_lo, self.hand_hi)
-        qd = v_interval * self.rng.uniform(-1.0, 1.0, size=q.shape) if self.cfg.reset_noise else np.zeros_like(q)
-        self.sim.qpos[np.ix_(ids, self.hand_qadr)] = q
-        self.sim.qvel[np.ix_(ids, self.hand_dadr)] = qd
+        """The benchmark's hand reset: q = interval * (lo + (hi - lo) * U), qdot = v_interval * U[-1, 1].
+        (numpy ids, or with array_backend "torch" a device index tensor; draws from `uniform`.)"""
+        n, k = len(ids), len(self.hand_qadr)
+        lo, hi = self._hand_lo_r, self._hand_hi_r
+        xp = namespace(lo)
+        u = self.uniform(-1.0 if signed else 0.0, 1.0, (n, k))
+        q = q_interval * (lo + (hi - lo) * u) if self.cfg.reset_noise else self.reset_zeros((n, k))
+        q = xp.clip(q, lo, hi)
+        qd = v_interval * self.uniform(-1.0, 1.0, q.shape) if self.cfg.reset_noise else self.reset_zeros(q.shape)
+        rows = ids[:, None]  # with the column index arrays below: np.ix_(ids, columns), in both namespaces
+        self.sim.qpos[rows, self._hand_qadr_r] = self.to_state(q)
+        self.sim.qvel[rows, self._hand_dadr_r] = self.to_state(qd)
         # position targets follow the reset pose (actuated joints are those with an actuator)
-        joint_of_act = self.model.actuator_trnid[self.act_ids, 0]
-        qadr_of_act = self.model.jnt_qposadr[joint_of_act]
-        self.sim.ctrl[np.ix_(ids, self.act_ids)] = np.clip(self.sim.qpos[np.ix_(ids, qadr_of_act)],
-                                                           self.ctrl_lo, self.ctrl_hi)
+        q_act = xp.astype(self.sim.qpos[rows, self._act_qadr_r], xp.float64)
+        self.sim.ctrl[rows, self._act_ids_r] = self.to_state(xp.clip(q_act, self._ctrl_lo_r, self._ctrl_hi_r))
 
     def hand_root_noise(self, ids, scale: float) -> None:
         if scale <= 0 or not self.cfg.reset_noise:
             return
         for prefix, mocap in self.mocap_ids.items():
-            self.sim.mocap_pos[ids, mocap] += self.rng.uniform(-scale, scale, size=(len(ids), 3))
+            m, noise = int(mocap), self.uniform(-scale, scale, (len(ids), 3))
+            if self._device_mode:  # the float64 mount position plus the noise, rounded once on writing
+                pos = self._mount_pos64[prefix][ids] + noise
+                self.sim.mocap_pos[ids, m] = self.to_state(pos)
+                self._mount_pos64[prefix][ids] = pos
+            else:
+                self.sim.mocap_pos[ids, m] += noise
 
     def touch_forces(self) -> np.ndarray:
         return self.sim["sensordata"][:, self._touch_adr_d]
@@ -764,6 +845,8 @@ class VTDexEnv(VectorEnv):
         }
         if self._device_mode and not isinstance(self.tactile_model.rng, np.random.Generator):
             state["tactile_rng"] = self.tactile_model.rng.get_state()
+        if self._device_mode:  # the device reset's draws (a uint8 CPU tensor: host data)
+            state["reset_rng"] = self.reset_rng.get_state()
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -798,6 +881,8 @@ class VTDexEnv(VectorEnv):
         self.rng.bit_generator.state = state["rng"]
         if "tactile_rng" in state and isinstance(self.tactile_model.rng, torch.Generator):
             self.tactile_model.rng.set_state(state["tactile_rng"])
+        if "reset_rng" in state:
+            self.reset_rng.set_state(state["reset_rng"])
         self.unstable_resets = state["unstable_resets"]
         self._warnings = self.sim.warning_counts().to(torch.float64)
         if state.get("obs") is not None:

@@ -31,20 +31,21 @@ def mount_homes(env: VTDexEnv) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
     The hand's height follows the object, so the mounts differ between objects; `VTDexEnv` resets
     every mount to the first model's pose, and `place_hands` puts each env's hand back over its object.
+    Host arrays, or with array_backend "torch" float64 tensors on the device (`VTDexEnv.reset_constant`).
     """
     out = {}
     for prefix in env.mocap_ids:
         pos = np.array([m.body(prefix + "mount").pos for m in env.object_models])
         quat = np.array([m.body(prefix + "mount").quat for m in env.object_models])
-        out[prefix] = (pos[env.object_index], quat[env.object_index])
+        out[prefix] = (env.reset_constant(pos[env.object_index]), env.reset_constant(quat[env.object_index]))
     return out
 
 
 def place_hands(env: VTDexEnv, ids: np.ndarray, homes: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
-    for prefix, mocap in env.mocap_ids.items():
+    """Each env's hand mounts at `homes` (`mount_homes`); numpy ids or a device index tensor."""
+    for prefix in env.mocap_ids:
         pos, quat = homes[prefix]
-        env.sim.mocap_pos[ids, mocap] = pos[ids]
-        env.sim.mocap_quat[ids, mocap] = quat[ids]
+        env.place_mount(ids, prefix, pos[ids], quat[ids])
 
 
 def world_angular_velocity(q: np.ndarray, qvel_rot: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ from ..sim.hand import FINGERTIP_BODIES, attach_hand, hand_names
 from ..sim.objects.handover import (NUM_SLOTS, SEEN_OBJECTS, UNSEEN_OBJECTS, HandoverObject, handover_objects,
                                     part_geom_kwargs)
 from ..sim.quat import quat_conj, quat_mul, rotation_distance
-from ..xp import namespace
+from ..xp import float_array, namespace
 from .base import EnvConfig, Task, VTDexEnv
 
 GIVER, RECEIVER = "giver/", "receiver/"
@@ -79,15 +79,18 @@ class UserHandoverObject:
 
 
 def quat_about(axis, angle: np.ndarray) -> np.ndarray:
-    """Quaternions of rotations by `angle` (array) about a fixed unit `axis`."""
-    half = 0.5 * np.asarray(angle, dtype=float)
-    return np.concatenate([np.cos(half)[..., None], np.sin(half)[..., None] * np.asarray(axis, dtype=float)],
-                          axis=-1)
+    """Quaternions of rotations by `angle` (array: numpy, float64, or a floating tensor, whose dtype and
+    device the result keeps) about a fixed unit `axis` (Python data)."""
+    xp = namespace(angle)
+    half = 0.5 * float_array(angle, xp)
+    axis = np.asarray(axis, dtype=float) if xp is np else xp.asarray(axis, dtype=half.dtype, device=half.device)
+    return xp.concat([xp.cos(half)[..., None], xp.sin(half)[..., None] * axis], axis=-1)
 
 
-def random_xy_quat(rng: np.random.Generator, n: int) -> np.ndarray:
-    """rot_x(U[-pi, pi]) * rot_y(U[-pi, pi]), the original's `randomize_rotation`."""
-    ax, ay = rng.uniform(-math.pi, math.pi, size=(2, n))
+def random_xy_quat(env: VTDexEnv, n: int) -> np.ndarray:
+    """rot_x(U[-pi, pi]) * rot_y(U[-pi, pi]), the original's `randomize_rotation` (draws from `env.uniform`:
+    the env's numpy Generator, or its device generator with array_backend "torch")."""
+    ax, ay = env.uniform(-math.pi, math.pi, (2, n))
     return quat_mul(quat_about((1.0, 0.0, 0.0), ax), quat_about((0.0, 1.0, 0.0), ay))
 
 
@@ -305,6 +308,8 @@ class HandoverTask(Task):
         self.goal_pos = np.array([self.goal_position(o) for o in env.objects])[env.object_index]
         """(N, 3) host array: the reset code's goal positions."""
         self.nominal_distance = goal_distance(self.start_pos, self.goal_pos)
+        # where the reset code reads them: these arrays ("numpy") or float64 device copies ("torch")
+        self._start_pos_r, self._goal_pos_r = env.reset_constant(self.start_pos), env.reset_constant(self.goal_pos)
         # where the per-step code indexes and compares: these arrays ("numpy") or device copies ("torch")
         self._goal_pos_d, self._nominal_distance_d = env.on_device(self.goal_pos), env.on_device(self.nominal_distance)
         self._tip_bodies_d = [env.on_device(self.tip_bodies[h]) for h in range(len(HANDS))]
@@ -338,17 +343,18 @@ class HandoverTask(Task):
     def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
         cfg = self.config
         env.hand_state_reset(ids, cfg.hand_q_interval, cfg.hand_v_interval, signed=True)
-        n = len(ids)
-        pos = self.start_pos[ids].copy()
-        quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        n = len(ids)  # numpy ids, or with array_backend "torch" a device index tensor (vtdexmanip.xp)
+        pos = self._start_pos_r[ids]  # a copy (index array)
+        quat = env.reset_zeros((n, 4))
+        quat[:, 0] = 1.0
         if env.cfg.reset_noise:
-            pos += cfg.position_noise * env.rng.uniform(-1.0, 1.0, size=(n, 3))
-            quat = random_xy_quat(env.rng, n)
-        env.sim.qpos[ids, self.obj_q:self.obj_q + 3] = pos
-        env.sim.qpos[ids, self.obj_q + 3:self.obj_q + 7] = quat
+            pos += cfg.position_noise * env.uniform(-1.0, 1.0, (n, 3))
+            quat = random_xy_quat(env, n)
+        env.sim.qpos[ids, self.obj_q:self.obj_q + 3] = env.to_state(pos)
+        env.sim.qpos[ids, self.obj_q + 3:self.obj_q + 7] = env.to_state(quat)
         env.sim.qvel[ids, self.obj_d:self.obj_d + 6] = 0.0
-        env.sim.mocap_pos[ids, self.goal_mocap] = self.goal_pos[ids]
-        env.sim.mocap_quat[ids, self.goal_mocap] = random_xy_quat(env.rng, n)
+        env.sim.mocap_pos[ids, self.goal_mocap] = env.to_state(self._goal_pos_r[ids])
+        env.sim.mocap_quat[ids, self.goal_mocap] = env.to_state(random_xy_quat(env, n))
 
     # -- reward, success, termination -------------------------------------------------------------------
     def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:

@@ -221,6 +221,7 @@ class InHandReorientTask(FreeObjectState, Task):
         self.track_mocap = int(m.body_mocapid[m.body("yaw_track").id])
         self._sim = env.sim
         self.start_pos = np.array([self.object_start(env.objects[k]) for k in env.object_index])
+        self._start_pos_r = env.reset_constant(self.start_pos)  # where the reset code reads it (float64)
         self.drop_z = self.palm_point()[2] - self.config.drop_margin
 
     # Per-env task state is kept in two geom-less mocap bodies so that it is part of the saved
@@ -259,22 +260,20 @@ class InHandReorientTask(FreeObjectState, Task):
     # -- reset --------------------------------------------------------------------------------------
     def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
         cfg = self.config
-        ids = np.asarray(ids)
-        n = len(ids)
+        n = len(ids)  # numpy ids, or with array_backend "torch" a device index tensor (vtdexmanip.xp)
         env.hand_state_reset(ids, cfg.hand_q_interval, cfg.hand_v_interval)
         noise = env.cfg.reset_noise
-        xy = cfg.xy_noise * env.rng.uniform(-1.0, 1.0, size=(n, 2)) if noise else np.zeros((n, 2))
-        yaw = env.rng.uniform(-math.pi, math.pi, size=n) if noise else np.zeros(n)
-        pos = self.start_pos[ids].copy()
+        xy = cfg.xy_noise * env.uniform(-1.0, 1.0, (n, 2)) if noise else env.reset_zeros((n, 2))
+        yaw = env.uniform(-math.pi, math.pi, (n,)) if noise else env.reset_zeros((n,))
+        pos = self._start_pos_r[ids]  # a copy (index array)
         pos[:, :2] += xy
         quat = yaw_quat(yaw)
-        env.sim.qpos[ids, self.obj_q:self.obj_q + 3] = pos
-        env.sim.qpos[ids, self.obj_q + 3:self.obj_q + 7] = quat
+        env.sim.qpos[ids, self.obj_q:self.obj_q + 3] = env.to_state(pos)
+        env.sim.qpos[ids, self.obj_q + 3:self.obj_q + 7] = env.to_state(quat)
         env.sim.qvel[ids, self.obj_d:self.obj_d + 6] = 0.0
-        # the mocap bodies of env.sim: the sim itself, or its host stage while array_backend "torch" resets
         sim = env.sim
-        sim.mocap_pos[ids, self.goal_mocap] = pos
-        sim.mocap_quat[ids, self.goal_mocap] = quat
+        sim.mocap_pos[ids, self.goal_mocap] = env.to_state(pos)
+        sim.mocap_quat[ids, self.goal_mocap] = env.to_state(quat)
         sim.mocap_pos[ids, self.track_mocap, 0] = 0.0
         sim.mocap_pos[ids, self.track_mocap, 1] = 0.0
 

@@ -148,7 +148,10 @@ class TableReorientTask(FreeObjectState, Task):
         n = env.num_envs
         self.start_pos = np.array([self.object_start(env.objects[k]) for k in env.object_index])
         self.mount_pos = np.array([self.mount_pose(env.objects[k])[0] for k in env.object_index])
-        self.start_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        self.start_quat = env.reset_constant(np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)))
+        """(N, 4) each env's start orientation (written by `reset`: host, or float64 on the device in "torch" mode)."""
+        # where the reset code reads them: these arrays ("numpy") or float64 device copies ("torch")
+        self._start_pos_r, self._mount_pos_r = env.reset_constant(self.start_pos), env.reset_constant(self.mount_pos)
 
     @property
     def goal_pos(self) -> np.ndarray:
@@ -173,23 +176,22 @@ class TableReorientTask(FreeObjectState, Task):
     # -- reset --------------------------------------------------------------------------------------
     def reset(self, env: VTDexEnv, ids: np.ndarray) -> None:
         cfg = self.config
-        ids = np.asarray(ids)
-        n = len(ids)
+        n = len(ids)  # numpy ids, or with array_backend "torch" a device index tensor (vtdexmanip.xp)
         env.hand_state_reset(ids, cfg.hand_q_interval, cfg.hand_v_interval)
-        env.sim.mocap_pos[ids, env.mocap_ids["rh/"]] = self.mount_pos[ids]
+        env.sim.mocap_pos[ids, int(env.mocap_ids["rh/"])] = env.to_state(self._mount_pos_r[ids])
         noise = env.cfg.reset_noise
-        xy = cfg.xy_noise * env.rng.uniform(-1.0, 1.0, size=(n, 2)) if noise else np.zeros((n, 2))
-        yaw = env.rng.uniform(-math.pi, math.pi, size=n) if noise else np.zeros(n)
-        pos = self.start_pos[ids].copy()
+        xy = cfg.xy_noise * env.uniform(-1.0, 1.0, (n, 2)) if noise else env.reset_zeros((n, 2))
+        yaw = env.uniform(-math.pi, math.pi, (n,)) if noise else env.reset_zeros((n,))
+        pos = self._start_pos_r[ids]  # a copy (index array)
         pos[:, :2] += xy
         quat = yaw_quat(yaw)
-        env.sim.qpos[ids, self.obj_q:self.obj_q + 3] = pos
-        env.sim.qpos[ids, self.obj_q + 3:self.obj_q + 7] = quat
+        env.sim.qpos[ids, self.obj_q:self.obj_q + 3] = env.to_state(pos)
+        env.sim.qpos[ids, self.obj_q + 3:self.obj_q + 7] = env.to_state(quat)
         env.sim.qvel[ids, self.obj_d:self.obj_d + 6] = 0.0
         self.start_quat[ids] = quat
-        # the goal mocap body of env.sim: the sim itself, or its host stage while array_backend "torch" resets
-        env.sim.mocap_pos[ids, self.goal_mocap] = pos
-        env.sim.mocap_quat[ids, self.goal_mocap] = quat_mul(yaw_quat(np.full(n, cfg.goal_yaw)), quat)
+        env.sim.mocap_pos[ids, self.goal_mocap] = env.to_state(pos)
+        goal_yaw = yaw_quat(env.reset_zeros((n,)) + cfg.goal_yaw)
+        env.sim.mocap_quat[ids, self.goal_mocap] = env.to_state(quat_mul(goal_yaw, quat))
 
     # -- reward, success, termination -----------------------------------------------------------------
     def reward_terms(self, env: VTDexEnv) -> dict[str, np.ndarray]:

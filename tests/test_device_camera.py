@@ -46,9 +46,25 @@ def _env(task, mode, n=3, **kw):
     return VTDexEnv(make_task(task, overrides={"episode_length": EPISODE}), cfg)
 
 
+@pytest.fixture
+def numpy_reset_draws(monkeypatch):
+    """Torch mode draws its reset noise on the device from its own generator (other numbers than numpy's);
+    for these image comparisons it replays the numpy mode's draws (its seeded `env.rng`), copied to the device."""
+    from vtdexmanip.tasks.base import VTDexEnv
+
+    numpy_draws = VTDexEnv.uniform
+
+    def replay(env, low, high, shape):
+        if env.array_backend != "torch":
+            return numpy_draws(env, low, high, shape)
+        return torch.as_tensor(env.rng.uniform(low, high, size=shape), device=env.sim.qpos.device)
+
+    monkeypatch.setattr(VTDexEnv, "uniform", replay)
+
+
 @pytest.mark.warp
 @pytest.mark.parametrize("task", ["bottle_cap", "lever"])
-def test_torch_mode_images_are_the_numpy_mode_images_on_the_device(task, monkeypatch):
+def test_torch_mode_images_are_the_numpy_mode_images_on_the_device(task, monkeypatch, numpy_reset_draws):
     host, dev = _env(task, "numpy"), _env(task, "torch")
     assert dev.sim.ngroups == (1 if task == "bottle_cap" else 2)
 
@@ -114,7 +130,7 @@ def tiny(monkeypatch):
 
 @pytest.mark.warp
 @pytest.mark.filterwarnings("ignore:.*RANDOM weights.*")
-def test_vision_ppo_in_torch_mode_matches_numpy_mode(tmp_path, tiny, monkeypatch):
+def test_vision_ppo_in_torch_mode_matches_numpy_mode(tmp_path, tiny, monkeypatch, numpy_reset_draws):
     import vtdexmanip.models.encoders as enc
     from vtdexmanip.rl.train import RunConfig, train
 

@@ -4,7 +4,7 @@ with `ast`, nothing is imported).
 
 Layers, lowest first, and what each may import besides itself:
 
-    core      vtdexmanip (package), constants, tactile, atomic, safe_load     nothing
+    core      vtdexmanip (package), constants, tactile, xp, atomic, safe_load nothing
     sim       vtdexmanip.sim.*                                               core
     tasks     vtdexmanip.tasks.*, vtdexmanip.envs                            sim, core
     models    vtdexmanip.models.*   (pure torch, no simulator)               core
@@ -42,7 +42,7 @@ ALLOWED = {
     "app": {"rl", "pretrain", "data", "models", "tasks", "sim", "core"},
 }
 TOP_LEVEL = {
-    "": "core", "constants": "core", "tactile": "core", "atomic": "core", "safe_load": "core",
+    "": "core", "constants": "core", "tactile": "core", "xp": "core", "atomic": "core", "safe_load": "core",
     "envs": "tasks", "cli": "app", "view": "app", "calibrate": "app", "curves": "app",
     "bench": "app",
 }

@@ -14,15 +14,14 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PUBLISHED = os.path.join(ROOT, "docs", "results", "feasibility")
 
 # task -> (a seen object, an unseen object, episodes per object, least success asked): objects at >= 90 % in
-# the card where the controller has some; the hand-over and table controllers solve at most 80 % and 40 %
-# of any object. Tasks in SAMPLED are checked with actions sampled from the policy's Gaussian, the better of
+# the card where the controller has some (the table controller solves at most 40 % of any object). Tasks in SAMPLED are checked with actions sampled from the policy's Gaussian, the better of
 # their card's two rows (BottleCap at 10.0M: sampled 100 % on both objects)
 CONTROLLERS = {
     "bottle_cap": ("juice_1l", "pill_bottle", 4, 0.75),
     "faucet": ("bathroom_cross", "garden_knob_s1.1", 4, 0.75),
     "lever": ("deadbolt", "gas_spring_s1.1", 4, 0.75),
     "handover": ("apple", "tennis_ball", 8, 0.375),
-    "inhand_reorient": ("tennis_ball", "orange", 8, 0.625),  # 100 % / 100 % in its card (6.0M, mean action)
+    "inhand_reorient": ("tennis_ball", "orange", 8, 0.625),  # 100 % / 100 % in its card (8.0M, mean action)
     "table_reorient": ("apple", "orange", 8, 0.125),  # 40 % / 10 % in its card: solvable, far from 90 %
 }
 SAMPLED = {"bottle_cap"}

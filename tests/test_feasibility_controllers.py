@@ -21,7 +21,7 @@ CONTROLLERS = {
     "faucet": ("bathroom_cross", "garden_knob_s1.1", 4, 0.75),
     "lever": ("deadbolt", "gas_spring_s1.1", 4, 0.75),
     "handover": ("apple", "tennis_ball", 8, 0.375),
-    "inhand_reorient": ("tennis_ball", "orange", 8, 0.625),  # 100 % / 100 % in its card (8.0M, mean action)
+    "inhand_reorient": ("tennis_ball", "orange", 8, 0.625),  # 100 % / 100 % in its card (10.0M, mean action)
     "table_reorient": ("apple", "orange", 8, 0.125),  # 40 % / 10 % in its card: solvable, far from 90 %
 }
 SAMPLED = {"bottle_cap"}

@@ -180,15 +180,20 @@ def reset_path(args, tmp: Path) -> dict:
     n = max(1, args.worlds // args.reset_episode)
     ids = {"this_tree": torch.arange(n, device=tdev) * args.reset_episode,
            "baseline": np.arange(n) * args.reset_episode}
-    per_reset = {k: [] for k in envs}
-    for _ in range(args.rounds):
-        for k, e in envs.items():
-            sync()
-            t0 = time.perf_counter()
-            for _ in range(20):
-                e._reset_envs(ids[k])
-            sync()
-            per_reset[k].append(1e6 * (time.perf_counter() - t0) / 20)
+
+    def per_call_us(call):  # median-ready lists: microseconds per call of call(env, ids), 20 calls a round
+        times = {k: [] for k in envs}
+        for _ in range(args.rounds):
+            for k, e in envs.items():
+                sync()
+                t0 = time.perf_counter()
+                for _ in range(20):
+                    call(k, e, ids[k])
+                sync()
+                times[k].append(1e6 * (time.perf_counter() - t0) / 20)
+        return times
+
+    per_reset = per_call_us(lambda k, e, i: e._reset_envs(i))
     # the reset's state writes without the forward: this tree's `_reset_sim_rows` on the device; the baseline's
     # on its host stage plus the upload of those rows (its `_reset_envs_device` less the forward)
     def old_writes(e, i):
@@ -201,15 +206,7 @@ def reset_path(args, tmp: Path) -> dict:
         sim.upload(i)
 
     writes = {"this_tree": lambda e, i: e._reset_sim_rows(i), "baseline": old_writes}
-    per_write = {k: [] for k in envs}
-    for _ in range(args.rounds):
-        for k, e in envs.items():
-            sync()
-            t0 = time.perf_counter()
-            for _ in range(20):
-                writes[k](e, ids[k])
-            sync()
-            per_write[k].append(1e6 * (time.perf_counter() - t0) / 20)
+    per_write = per_call_us(lambda k, e, i: writes[k](e, i))
     out = {"task": args.task, "device": device, "worlds": args.worlds, "episode_length": args.reset_episode,
            "us_per_reset_writes": {k: round(statistics.median(v), 1) for k, v in per_write.items()},
            "resets_per_step": statistics.mean(resets), "steps": args.steps, "baseline": args.reset_baseline,

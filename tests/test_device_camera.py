@@ -46,22 +46,6 @@ def _env(task, mode, n=3, **kw):
     return VTDexEnv(make_task(task, overrides={"episode_length": EPISODE}), cfg)
 
 
-@pytest.fixture
-def numpy_reset_draws(monkeypatch):
-    """Torch mode draws its reset noise on the device from its own generator (other numbers than numpy's);
-    for these image comparisons it replays the numpy mode's draws (its seeded `env.rng`), copied to the device."""
-    from vtdexmanip.tasks.base import VTDexEnv
-
-    numpy_draws = VTDexEnv.uniform
-
-    def replay(env, low, high, shape):
-        if env.array_backend != "torch":
-            return numpy_draws(env, low, high, shape)
-        return torch.as_tensor(env.rng.uniform(low, high, size=shape), device=env.sim.qpos.device)
-
-    monkeypatch.setattr(VTDexEnv, "uniform", replay)
-
-
 @pytest.mark.warp
 @pytest.mark.parametrize("task", ["bottle_cap", "lever"])
 def test_torch_mode_images_are_the_numpy_mode_images_on_the_device(task, monkeypatch, numpy_reset_draws):

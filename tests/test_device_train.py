@@ -98,17 +98,7 @@ def test_torch_mode_run_trains_resumes_and_evaluates(tmp_path, tiny):
 
 
 @pytest.mark.warp
-def test_numpy_and_torch_mode_agree_on_the_first_iteration(tmp_path, tiny, monkeypatch):
-    from vtdexmanip.tasks.base import VTDexEnv
-
-    numpy_draws = VTDexEnv.uniform
-
-    def replay(env, low, high, shape):  # torch mode: the numpy mode's reset draws (env.rng), copied to the device
-        if env.array_backend != "torch":
-            return numpy_draws(env, low, high, shape)
-        return torch.as_tensor(env.rng.uniform(low, high, size=shape), device=env.sim.qpos.device)
-
-    monkeypatch.setattr(VTDexEnv, "uniform", replay)
+def test_numpy_and_torch_mode_agree_on_the_first_iteration(tmp_path, tiny, numpy_reset_draws):
     rows = {}
     for mode in ("numpy", "torch"):
         train(_cfg(tmp_path / mode, mode, 1), quiet=True)

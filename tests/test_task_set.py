@@ -25,6 +25,24 @@ def test_overrides_are_typed_like_the_defaults_and_typos_name_the_fields():
         task_config_with("table_reorient", {"spin_clip": "fast"})
 
 
+def test_one_reward_scale_is_set_and_the_others_kept():
+    cfg = task_config_with("table_reorient", {"reward_scales.distance": "50", "spin_clip": "2"})
+    default = task_config_with("table_reorient", {})
+    assert cfg.reward_scales["distance"] == 50.0 and default.reward_scales["distance"] == 10.0
+    assert {k: v for k, v in cfg.reward_scales.items() if k != "distance"} == \
+        {k: v for k, v in default.reward_scales.items() if k != "distance"}
+    task = make_task("table_reorient", overrides={"reward_scales.distance": "50"})
+    assert task.config.reward_scales["distance"] == 50.0
+    with pytest.raises(ValueError, match="reward_scales has no entry 'distanse'; its entries: distance, rotation"):
+        task_config_with("table_reorient", {"reward_scales.distanse": "50"})
+    with pytest.raises(ValueError, match="'spin_clip.x' names an entry of 'spin_clip', which is not a dict field"):
+        task_config_with("table_reorient", {"spin_clip.x": "1"})
+    with pytest.raises(ValueError, match="reward_scales.success='lots' is not a number"):
+        task_config_with("table_reorient", {"reward_scales.success": "lots"})
+    with pytest.raises(ValueError, match="must be finite"):
+        task_config_with("table_reorient", {"reward_scales.success": "nan"})
+
+
 def test_a_run_keeps_its_overrides_and_eval_rebuilds_them(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(tr.PRESETS, "quick", dataclasses.replace(tr.PRESETS["quick"], num_steps_per_env=4,
                                                                  hidden_dims=(16,), save_interval=50))

@@ -456,8 +456,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the actor also sees the task's privileged state (a feasibility controller or a "
                         "distillation teacher; not a benchmark method)")
     p.add_argument("--task-set", action="append", default=None, metavar="KEY=VALUE",
-                   help="change a field of the task's config for a calibration study, e.g. spin_clip=2 "
-                        "(stored in the run; such a run is not the benchmark's task); repeatable")
+                   help="change a field of the task's config for a calibration study, e.g. spin_clip=2, or one "
+                        "entry of a dict field, e.g. reward_scales.distance=50 (stored in the run; such a run "
+                        "is not the benchmark's task); repeatable")
     p.add_argument("--camera", default="ego", choices=["ego", "arm", "third"])
     p.add_argument("--image-size", type=int, default=None, help="render size (default 224 paper, 112 quick)")
     p.add_argument("--render-workers", type=int, default=0, help="rendering processes (0 = in this process)")

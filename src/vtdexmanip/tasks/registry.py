@@ -6,6 +6,7 @@ Tasks are imported lazily from their own modules under `tasks/`.
 from __future__ import annotations
 
 import importlib
+import math
 
 from .base import Task
 
@@ -61,7 +62,8 @@ def make_task(name: str, config=None, overrides: dict | None = None) -> Task:
 
 def task_config_with(name: str, overrides: dict):
     """The default config of task `name` with `overrides` applied; each value is converted to the type of
-    the field's default (``"2"`` -> 2.0 for a float field). Unknown fields and unconvertible values are a
+    the field's default (``"2"`` -> 2.0 for a float field); ``"FIELD.ENTRY"`` sets one entry of a dict field
+    (``reward_scales.distance`` -> 50.0) and keeps the others. Unknown fields and unconvertible values are a
     ValueError naming the task's fields."""
     import dataclasses
 
@@ -69,6 +71,23 @@ def task_config_with(name: str, overrides: dict):
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(base)}
     values = {}
     for key, value in overrides.items():
+        if "." in key:  # one entry of a dict field, e.g. reward_scales.distance=50
+            field_name, entry = key.split(".", 1)
+            table = fields.get(field_name)
+            if not isinstance(table, dict):
+                dicts = [k for k, v in fields.items() if isinstance(v, dict)]
+                raise ValueError(f"task {name!r}: {key!r} names an entry of {field_name!r}, which is not a dict field "
+                                 f"of its config; its dict fields: {', '.join(dicts) or 'none'}")
+            if entry not in table:
+                raise ValueError(f"task {name!r}: {field_name} has no entry {entry!r}; its entries: {', '.join(table)}")
+            try:
+                number = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"task {name!r}: {key}={value!r} is not a number (default {table[entry]!r})") from None
+            if not math.isfinite(number):
+                raise ValueError(f"task {name!r}: {key}={value!r} must be finite")
+            values[field_name] = {**values.get(field_name, table), entry: number}
+            continue
         if key not in fields:
             import difflib
 

@@ -154,6 +154,21 @@ def test_feasibility_run_adds_a_closed_loop_controller_to_the_card(tmp_path, cap
     base.pop("feasibility_policy", None)
     (cards / "bottle_cap.json").write_text(json.dumps(base))
     chance = json.dumps(base["policies"], sort_keys=True)
+    config = json.loads((run / "config.json").read_text())
+    config["run"]["task_set"] = {"episode_length": "300"}  # a changed task: refused, naming the field
+    (run / "config.json").write_text(json.dumps(config))
+    assert main(["calibrate", "--task", "bottle_cap", "--feasibility-run", str(run), "--out", str(cards)]) == 2
+    err = capsys.readouterr().err
+    assert "trained on a changed task" in err and "episode_length change more than its reward" in err
+    config["run"]["task_set"] = {"reward_scales.velocity": "2"}  # a reward-only change: the task is the card's
+    (run / "config.json").write_text(json.dumps(config))
+    assert main(["calibrate", "--task", "bottle_cap", "--feasibility-run", str(run), "--feasibility-episodes", "1",
+                 "--out", str(cards)]) == 0
+    assert json.load(open(cards / "bottle_cap.json"))["feasibility_policy"]["trained_reward_set"] == \
+        {"reward_scales.velocity": "2"}
+    assert "trained with reward_scales.velocity=2" in (cards / "bottle_cap.md").read_text()
+    config["run"]["task_set"] = {}
+    (run / "config.json").write_text(json.dumps(config))
     assert main(["calibrate", "--task", "bottle_cap", "--feasibility-run", str(run), "--feasibility-episodes", "1",
                  "--out", str(cards)]) == 0
     card = json.load(open(cards / "bottle_cap.json"))

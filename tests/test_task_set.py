@@ -67,3 +67,37 @@ def test_a_run_keeps_its_overrides_and_eval_rebuilds_them(tmp_path, monkeypatch,
     with pytest.raises(ValueError, match="trained on a changed task"):
         add_feasibility_policy({"task": "table_reorient"}, str(run))
 
+
+
+def test_reward_only_fields_change_the_reward_and_nothing_else():
+    """A feasibility controller trained with reward-only overrides (calibrate accepts it) sees the same
+    physics, observations, success and termination as the benchmark's task."""
+    import numpy as np
+
+    from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
+    from vtdexmanip.tasks.registry import get_task_class
+
+    cls = get_task_class("table_reorient")
+    assert set(cls.reward_only_fields) == {"reward_scales", "spin_clip", "rotation_eps"}
+    overrides = {"reward_scales.distance": "50", "spin_clip": "2", "rotation_eps": "0.3"}
+    envs = [VTDexEnv(make_task("table_reorient", overrides=o), EnvConfig(num_envs=2, seed=3, nthread=1))
+            for o in ({}, overrides)]
+    for e in envs:
+        e.reset()
+    rng = np.random.default_rng(0)
+    rewards = []
+    for _ in range(15):
+        a = rng.uniform(-1, 1, (2, envs[0].num_actions))
+        out = [e.step(a) for e in envs]
+        for k in range(len(out[0]) - 1):  # obs, reward, terminated, truncated (info last)
+            if k == 1:
+                rewards.append((np.asarray(out[0][1]), np.asarray(out[1][1])))
+                continue
+            a0, a1 = out[0][k], out[1][k]
+            if isinstance(a0, dict):
+                assert a0.keys() == a1.keys() and all(np.array_equal(a0[g], a1[g]) for g in a0)
+            else:
+                assert np.array_equal(a0, a1)
+    assert any(not np.allclose(r0, r1) for r0, r1 in rewards)
+    for e in envs:
+        e.close()

@@ -363,9 +363,12 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
     cfg = run_config_from_dir(run_dir)
     if cfg.task != card["task"]:
         raise ValueError(f"--feasibility-run {run_dir} is a {cfg.task!r} run; the card is for {card['task']!r}")
-    if cfg.task_set:
-        raise ValueError(f"--feasibility-run {run_dir} was trained on a changed task (task_set {cfg.task_set}); a "
-                         "feasibility controller must solve the task as the card measures it")
+    reward_only = get_task_class(cfg.task).reward_only_fields
+    changed = sorted(k for k in cfg.task_set if k.split(".", 1)[0] not in reward_only)
+    if changed:
+        raise ValueError(f"--feasibility-run {run_dir} was trained on a changed task (task_set {cfg.task_set}: "
+                         f"{', '.join(changed)} change more than its reward); a feasibility controller must solve "
+                         f"the task as the card measures it (fields that may differ: {', '.join(reward_only)})")
     res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed, stochastic=stochastic)
     preset = cfg.resolved_preset()
     sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,
@@ -375,6 +378,8 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
              "env_steps": int(res["iteration"] * preset.num_envs * preset.num_steps_per_env),
              "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET,
              "actions": "sampled" if stochastic else "mean"}
+    if cfg.task_set:  # reward-only overrides: success and termination are the task's own
+        entry["trained_reward_set"] = dict(cfg.task_set)
     for split, e in res["splits"].items():
         rates = [o["success_rate"] for o in e["objects"].values()]
         entry[split] = {"success_rate": e["success_rate"], "objects": e["objects"],
@@ -428,6 +433,8 @@ def card_markdown(card: dict, command: str) -> str:
 
         for e in card.get("feasibility_policies", {"mean": fp}).values():
             kind = (f"privileged-state PPO `{e['method']}`" if e["actor_privileged"] else f"PPO `{e['method']}`")
+            if e.get("trained_reward_set"):
+                kind += " trained with " + ", ".join(f"{k}={v}" for k, v in e["trained_reward_set"].items())
             lines.append(f"| feasibility ({kind}, {e['env_steps'] / 1e6:.2f}M env steps, {e.get('actions', 'mean')} "
                          f"actions) | {_pcell(e, 'seen')} | {_pcell(e, 'unseen')} | | | |")
     lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",

@@ -133,6 +133,10 @@ class Task:
     """MjData output fields the task reads through env.sim[...] (each is copied after every step)."""
     actor_privileged: ClassVar[bool] = False
     """True where the original benchmark fed privileged state to the actor (hand-over); runs may turn it off."""
+    reward_only_fields: ClassVar[tuple[str, ...]] = ("reward_scales",)
+    """Config fields that enter only the reward (never the physics, observations, success or termination): a
+    run trained with these changed (`vtdex train --task-set`) still solves the task as the benchmark defines
+    it, so it may stand as a calibration card's feasibility controller."""
     array_backends: ClassVar[tuple[str, ...]] = ("numpy",)
     """`EnvConfig.array_backend` values the task's state reads, rewards, success, termination and observation
     code run on ("torch": they go through `vtdexmanip.xp` and the env's `on_device` constants)."""

@@ -171,6 +171,7 @@ class InHandReorientTask(FreeObjectState, Task):
     title = "In-hand Reorientation"
     progress_label = "max yaw psi (rad)"
     array_backends = ("numpy", "torch")
+    reward_only_fields = ("reward_scales", "spin_clip")
 
     @classmethod
     def default_config(cls) -> InHandReorientConfig:

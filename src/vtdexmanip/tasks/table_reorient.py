@@ -95,6 +95,7 @@ class TableReorientTask(FreeObjectState, Task):
     title = "Table Reorientation"
     progress_label = "rotation progress pi - |rot| (rad)"
     array_backends = ("numpy", "torch")
+    reward_only_fields = ("reward_scales", "spin_clip", "rotation_eps")
 
     @classmethod
     def default_config(cls) -> TableReorientConfig:

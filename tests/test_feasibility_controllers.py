@@ -14,7 +14,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PUBLISHED = os.path.join(ROOT, "docs", "results", "feasibility")
 
 # task -> (a seen object, an unseen object, episodes per object, least success asked): objects at >= 90 % in
-# the card where the controller has some (the table controller solves at most 40 % of any object). Tasks in SAMPLED are checked with actions sampled from the policy's Gaussian, the better of
+# the card where the controller has some (the table controller solves at most 65 % of any object). Tasks in SAMPLED are checked with actions sampled from the policy's Gaussian, the better of
 # their card's two rows (BottleCap at 10.0M: sampled 100 % on both objects)
 CONTROLLERS = {
     "bottle_cap": ("juice_1l", "pill_bottle", 4, 0.75),
@@ -22,7 +22,7 @@ CONTROLLERS = {
     "lever": ("deadbolt", "gas_spring_s1.1", 4, 0.75),
     "handover": ("apple", "tennis_ball", 8, 0.375),
     "inhand_reorient": ("tennis_ball", "orange", 8, 0.625),  # 100 % / 100 % in its card (10.0M, mean action)
-    "table_reorient": ("apple", "orange", 8, 0.125),  # 40 % / 10 % in its card: solvable, far from 90 %
+    "table_reorient": ("apple", "orange", 8, 0.125),  # 65 % / 40 % in its card: solvable, far from 90 %
 }
 SAMPLED = {"bottle_cap"}
 

@@ -123,6 +123,9 @@ def cmd_train(args) -> int:
     if args.resume and args.task_set:
         raise ValueError(f"--task-set cannot change a resumed run: {args.resume} keeps the task overrides of its "
                          "config.json ('task_set'); start a new run to change them")
+    if args.resume and args.init_from:
+        raise ValueError(f"--init-from starts a new run from another run's policy; {args.resume} is resumed from its "
+                         "own checkpoint: give one of --resume and --init-from")
     if args.resume and (args.dr or args.dr_set):
         raise ValueError(f"--dr / --dr-set cannot change a resumed run: {args.resume} keeps the domain randomization "
                          "of its config.json ('dr'); start a new run to change it")
@@ -138,7 +141,7 @@ def cmd_train(args) -> int:
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
                     torch_threads=args.torch_threads, action_ema=args.action_ema,
                     asymmetric=not args.symmetric, backend=args.backend, device=args.device, dr=_dr_dict(args),
-                    array_backend=args.array_backend or "numpy",
+                    array_backend=args.array_backend or "numpy", init_from=args.init_from,
                     checkpoint_minutes=2.0 if args.checkpoint_minutes is None else args.checkpoint_minutes)
     run = args.resume or cfg.run_dir()
     try:
@@ -455,6 +458,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--actor-privileged", action="store_true",
                    help="the actor also sees the task's privileged state (a feasibility controller or a "
                         "distillation teacher; not a benchmark method)")
+    p.add_argument("--init-from", default=None, metavar="RUN",
+                   help="start this new run from the policy, critic and optimizer of RUN (a run folder or "
+                        "checkpoint of the same task, method and architecture): fine-tuning, e.g. a "
+                        "feasibility specialist on a few --object; iterations count from 0")
     p.add_argument("--task-set", action="append", default=None, metavar="KEY=VALUE",
                    help="change a field of the task's config for a calibration study, e.g. spin_clip=2, or one "
                         "entry of a dict field, e.g. reward_scales.distance=50 (stored in the run; such a run "

@@ -114,6 +114,10 @@ class RunConfig:
     """Overrides of the task's config fields (`vtdex train --task-set KEY=VALUE`, e.g. spin_clip=2): for
     calibration studies; a run with any is not the benchmark's task. Stored in config.json; eval, view,
     export and distillation build the same task."""
+    init_from: str | None = None
+    """A run folder (or checkpoint file) whose policy, critic and optimizer state start this new run
+    (`vtdex train --init-from`): fine-tuning, e.g. a feasibility specialist on a few objects. The run's own
+    iterations count from 0; the source's task, method and architecture must match."""
     dr: dict | None = None
     """Domain randomization of the training env (`vtdex train --dr`): a `sim2real.randomization.DRConfig`
     as a dict; None = off. Evaluation runs without it."""

@@ -266,6 +266,26 @@ class Trainer:
         self.saved_iteration = self.iteration
         self.trim_history()
 
+    def init_from(self, source: str) -> dict:
+        """Start this (new) run from the policy of `source`, a run folder or checkpoint of the same task, method
+        and architecture: actor, critic and optimizer state from a full checkpoint (the actor alone from a
+        policy-only one). The iteration count, RNG and environment stay this run's own. Returns
+        ``{"run": source, "iteration": k}``."""
+        state = load_checkpoint(source)
+        if state["task"] != self.config.task or state["method"] != self.config.method:
+            raise ValueError(f"--init-from {source} is a checkpoint of task {state['task']!r} / method "
+                             f"{state['method']!r}; this run is {self.config.task!r} / {self.config.method!r}: "
+                             "give the same --task and --method")
+        if state.get("distill") is not None:
+            raise ValueError(f"--init-from {source} is a distilled student; start from a PPO training run")
+        try:
+            load_policy_into(self.alg, state)
+        except RuntimeError as err:
+            raise ValueError(f"--init-from {source} does not fit this policy architecture (hidden dims "
+                             f"{self.preset.hidden_dims}; same --preset, --actor-privileged and inputs as the "
+                             f"source run?): {str(err).splitlines()[0]}") from err
+        return {"run": source, "iteration": int(state["iteration"])}
+
     def trim_history(self) -> None:
         """Drop history rows beyond the current iteration: they belong to a run that did not get saved
         (a half-written last line of a killed run goes too)."""
@@ -488,15 +508,23 @@ def train(config: RunConfig, resume: str | None = None, quiet: bool = False, *, 
         get_task_class(config.task)
         objects = resolve_object_specs(config.objects)  # absolute, so the run can resume from anywhere
         config = dataclasses.replace(config, objects=objects, object_files=file_hashes(objects))
+        if config.init_from:
+            config.init_from = os.path.abspath(config.init_from)
         _claim_run_dir(config.run_dir(), overwrite)
+    if config.init_from and not resume:
+        load_checkpoint(config.init_from)  # a missing or unreadable source fails before the folder is claimed
     trainer = Trainer(config, quiet=quiet)
+    loaded = False
     if resume:
         ckpt_dir = os.path.join(resume, "checkpoints")
         if os.path.isdir(ckpt_dir) and any(f.endswith(".pt") for f in os.listdir(ckpt_dir)):
             trainer.load(resume)
+            loaded = True
         else:
             print(f"vtdex train: note: {resume} has no checkpoint yet (the run stopped before its first one); "
                   "starting it again at iteration 0", file=sys.stderr, flush=True)
             trainer.trim_history()
+    if config.init_from and not loaded:  # a new run (or one that never saved): its start is the source's policy
+        trainer.init_from(config.init_from)
     trainer.train()
     return trainer

@@ -1,6 +1,7 @@
 """Calibration: cards, chance success, and the asymmetric critic."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -191,3 +192,58 @@ def test_feasibility_run_adds_a_closed_loop_controller_to_the_card(tmp_path, cap
     assert "mean actions)" in md and "sampled actions)" in md
     assert main(["calibrate", "--task", "lever", "--feasibility-run", str(run), "--out", str(cards)]) == 2
     assert "is a 'bottle_cap' run; the card is for 'lever'" in capsys.readouterr().err
+
+
+def test_best_per_object_takes_a_specialist_where_it_beats_the_generalist():
+    from vtdexmanip.calibrate import update_best_per_object
+
+    def objs(**rates):
+        return {n: {"success_rate": r, "episodes": 20} for n, r in rates.items()}
+
+    card = {"feasibility_policies": {
+        "mean": {"seen": {"objects": objs(a=0.95, b=0.5)}, "unseen": {"objects": objs(c=0.2)}},
+        "sampled": {"seen": {"objects": objs(a=0.9, b=0.6)}, "unseen": {"objects": objs(c=0.3)}}},
+        "feasibility_specialists": {"runs/b|mean": {"run": "runs/b", "actions": "mean", "objects": {
+            "b": {"success_rate": 1.0, "episodes": 20, "split": "seen"},
+            "c": {"success_rate": 0.1, "episodes": 20, "split": "unseen"}}}}}
+    best = update_best_per_object(card)["feasibility_best"]
+    assert best["seen"]["objects"]["a"]["controller"] == "generalist (mean)"
+    assert best["seen"]["objects"]["b"] == {"success_rate": 1.0, "episodes": 20, "controller": "specialist runs/b (mean)"}
+    assert best["unseen"]["objects"]["c"]["controller"] == "generalist (sampled)"  # 0.3 beats the specialist's 0.1
+    assert (best["seen"]["objects_at_target"], best["unseen"]["objects_at_target"]) == (2, 0)
+
+
+def test_a_specialist_fine_tuned_on_one_object_joins_the_card(tmp_path, capsys):
+    import json
+    import shutil
+    from pathlib import Path
+
+    from vtdexmanip.cli import main
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    cards = tmp_path / "cards"
+    cards.mkdir()
+    shutil.copy(docs / "calibration" / "bottle_cap.json", cards / "bottle_cap.json")
+    ref, spec = docs / "results" / "reference" / "bottle_cap_t", tmp_path / "spec"
+    assert main(["train", "--task", "bottle_cap", "--method", "t", "--num-envs", "2", "--iterations", "1",
+                 "--threads", "1", "--quiet", "--init-from", str(ref), "--object", "pill_bottle",
+                 "--out", str(spec)]) == 0
+    assert main(["calibrate", "--task", "bottle_cap", "--feasibility-run", str(spec), "--feasibility-episodes", "1",
+                 "--out", str(cards)]) == 0
+    card = json.load(open(cards / "bottle_cap.json"))
+    (entry,) = card["feasibility_specialists"].values()
+    assert set(entry["objects"]) == {"pill_bottle"} and entry["objects"]["pill_bottle"]["split"] == "unseen"
+    assert os.path.abspath(entry["init_from"]) == str(ref) and entry["iteration"] == 1 and entry["objects"]["pill_bottle"]["episodes"] == 1
+    assert entry["command"].startswith("vtdex calibrate ")  # the command line that added it
+    best = card["feasibility_best"]
+    assert best["seen"]["objects_total"] == 10 and best["unseen"]["objects_total"] == 5
+    generalist = max(e["unseen"]["objects"]["pill_bottle"]["success_rate"] for e in card["feasibility_policies"].values())
+    assert best["unseen"]["objects"]["pill_bottle"]["success_rate"] == \
+        max(generalist, entry["objects"]["pill_bottle"]["success_rate"])
+    md = (cards / "bottle_cap.md").read_text()
+    assert "feasibility specialist (PPO `t` on its objects only, fine-tuned from" in md
+    assert "Best closed-loop controller per object" in md
+    # the same run again replaces its entry instead of adding one
+    assert main(["calibrate", "--task", "bottle_cap", "--feasibility-run", str(spec), "--feasibility-episodes", "1",
+                 "--out", str(cards)]) == 0
+    assert len(json.load(open(cards / "bottle_cap.json"))["feasibility_specialists"]) == 1

@@ -350,11 +350,15 @@ def _run_path(run_dir: str) -> str:
 
 
 def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: int = 12345,
-                           num_envs: int | None = None, log=print, stochastic: bool = False) -> dict:
+                           num_envs: int | None = None, log=print, stochastic: bool = False,
+                           command: str | None = None) -> dict:
     """Evaluate the run in `run_dir` per object on both splits (mean action, or with `stochastic` actions
     sampled from its Gaussian; fresh noisy resets) and store it in ``card["feasibility_policy"]`` with
     how many objects reach FEASIBILITY_TARGET. The mean and the sampled controller each go into the card
-    (``feasibility_policy`` is the better of the two by objects at target, then by success)."""
+    (``feasibility_policy`` is the better of the two by objects at target, then by success). A run trained
+    on a few of the task's objects (`vtdex train --object`) is a specialist: it is evaluated on those alone
+    and kept in ``card["feasibility_specialists"]``. ``card["feasibility_best"]`` takes, per object, the best
+    of all of them. `command` is stored with the entry."""
     from .rl.evaluate import evaluate
     from .rl.run_config import run_config_from_dir
     from .rl.train import policy_groups
@@ -369,6 +373,8 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
         raise ValueError(f"--feasibility-run {run_dir} was trained on a changed task (task_set {cfg.task_set}: "
                          f"{', '.join(changed)} change more than its reward); a feasibility controller must solve "
                          f"the task as the card measures it (fields that may differ: {', '.join(reward_only)})")
+    if cfg.objects:  # a specialist: trained (often fine-tuned, `vtdex train --init-from`) on a few objects
+        return _add_specialist(card, run_dir, cfg, episodes, seed, num_envs, log, stochastic, command)
     res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed, stochastic=stochastic)
     preset = cfg.resolved_preset()
     sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,
@@ -380,6 +386,8 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
              "actions": "sampled" if stochastic else "mean"}
     if cfg.task_set:  # reward-only overrides: success and termination are the task's own
         entry["trained_reward_set"] = dict(cfg.task_set)
+    if command:
+        entry["command"] = command
     for split, e in res["splits"].items():
         rates = [o["success_rate"] for o in e["objects"].values()]
         entry[split] = {"success_rate": e["success_rate"], "objects": e["objects"],
@@ -398,6 +406,74 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
                 sum(e[s]["success_rate"] for s in ("seen", "unseen")))
 
     card["feasibility_policy"] = max(card["feasibility_policies"].values(), key=score)
+    update_best_per_object(card)
+    return card
+
+
+def _add_specialist(card, run_dir, cfg, episodes, seed, num_envs, log, stochastic, command) -> dict:
+    """Evaluate a run trained on a few of the task's own objects on exactly those and keep it in
+    ``card["feasibility_specialists"]`` (one entry per run folder and action kind)."""
+    from .rl.evaluate import evaluate
+    from .rl.train import policy_groups
+    from .tasks.registry import get_task_class
+
+    task = get_task_class(cfg.task)()
+    split_of = {name: split for split in ("seen", "unseen") for name in task.object_names(split)}
+    foreign = [o for o in cfg.objects if o not in split_of]
+    if foreign:
+        raise ValueError(f"--feasibility-run {run_dir} was trained on {', '.join(foreign)}, not among the task's "
+                         f"seen or unseen objects; a card measures only those")
+    res = evaluate(run_dir, objects=tuple(cfg.objects), episodes=episodes, num_envs=num_envs, seed=seed,
+                   stochastic=stochastic)
+    (objs,) = [e["objects"] for e in res["splits"].values()]
+    preset = cfg.resolved_preset()
+    sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,
+                                                     cfg.actor_privileged)
+    entry = {"run": _run_path(run_dir), "method": cfg.method, "actor_privileged": sees_privileged,
+             "iteration": res["iteration"],
+             "env_steps": int(res["iteration"] * preset.num_envs * preset.num_steps_per_env),
+             "init_from": _run_path(cfg.init_from) if cfg.init_from else None,
+             "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET,
+             "actions": "sampled" if stochastic else "mean",
+             "objects": {name: {**o, "split": split_of[name]} for name, o in objs.items()}}
+    if command:
+        entry["command"] = command
+    if cfg.task_set:
+        entry["trained_reward_set"] = dict(cfg.task_set)
+    for name, o in objs.items():
+        log(f"{card['task']} specialist {entry['run']} ({entry['actions']} actions) on {name}: "
+            f"{100 * o['success_rate']:.0f}% of {o['episodes']}")
+    card.setdefault("feasibility_specialists", {})[f"{entry['run']}|{entry['actions']}"] = entry
+    update_best_per_object(card)
+    return card
+
+
+def update_best_per_object(card: dict) -> dict:
+    """``card["feasibility_best"]``: per split and object, the best success of any closed-loop controller in
+    the card (the generalist's mean and sampled rows, and every specialist trained on that object), which
+    controller it is, and how many objects reach FEASIBILITY_TARGET that way."""
+    best: dict = {"seen": {}, "unseen": {}}
+
+    def offer(split, name, rate, episodes, label):
+        old = best[split].get(name)
+        if old is None or rate > old["success_rate"]:
+            best[split][name] = {"success_rate": float(rate), "episodes": int(episodes), "controller": label}
+
+    for kind, e in card.get("feasibility_policies", {}).items():
+        for split in ("seen", "unseen"):
+            for name, o in e[split]["objects"].items():
+                offer(split, name, o["success_rate"], o["episodes"], f"generalist ({kind})")
+    for e in card.get("feasibility_specialists", {}).values():
+        for name, o in e["objects"].items():
+            offer(o["split"], name, o["success_rate"], o["episodes"], f"specialist {e['run']} ({e['actions']})")
+    if not any(best.values()):
+        card.pop("feasibility_best", None)
+        return card
+    summary = {}
+    for split, objs in best.items():
+        summary[split] = {"objects": objs, "objects_total": len(objs),
+                          "objects_at_target": int(sum(o["success_rate"] >= FEASIBILITY_TARGET for o in objs.values()))}
+    card["feasibility_best"] = summary
     return card
 
 
@@ -437,6 +513,13 @@ def card_markdown(card: dict, command: str) -> str:
                 kind += " trained with " + ", ".join(f"{k}={v}" for k, v in e["trained_reward_set"].items())
             lines.append(f"| feasibility ({kind}, {e['env_steps'] / 1e6:.2f}M env steps, {e.get('actions', 'mean')} "
                          f"actions) | {_pcell(e, 'seen')} | {_pcell(e, 'unseen')} | | | |")
+    for e in card.get("feasibility_specialists", {}).values():
+        names = ", ".join(f"{n} {100 * o['success_rate']:.0f}%" for n, o in e["objects"].items())
+        start = f", fine-tuned from `{e['init_from']}`" if e.get("init_from") else ""
+        reward = (" trained with " + ", ".join(f"{k}={v}" for k, v in e["trained_reward_set"].items())
+                  if e.get("trained_reward_set") else "")
+        lines.append(f"| feasibility specialist (PPO `{e['method']}`{reward} on its objects only{start}; "
+                     f"{e['env_steps'] / 1e6:.2f}M env steps, {e['actions']} actions) | {names} | | | | |")
     lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",
               "| term | seen | unseen |", "|---|---|---|"]
     rs = card["reward_terms_random"]
@@ -480,6 +563,19 @@ def card_markdown(card: dict, command: str) -> str:
                 ok = "yes" if p["success_rate"] >= fp["target"] else "no"
                 lines.append(f"| {split} | {name} | {100 * p['success_rate']:.0f}% ({p['episodes']} ep.) | "
                              f"{p['mean_progress_max']:.2f} | {ok} |")
+    fb = card.get("feasibility_best")
+    if fb and card.get("feasibility_specialists"):
+        at = sum(fb[s]["objects_at_target"] for s in ("seen", "unseen"))
+        total = sum(fb[s]["objects_total"] for s in ("seen", "unseen"))
+        lines += ["", f"Best closed-loop controller per object (the generalist above or a specialist trained on "
+                      f"that object, `vtdex train --object NAME [--init-from RUN]`): **{at} of {total} objects** "
+                      f">= {100 * FEASIBILITY_TARGET:.0f}%.", "",
+                  "| split | object | success | controller | target met |", "|---|---|---|---|---|"]
+        for split in ("seen", "unseen"):
+            for name, o in fb[split]["objects"].items():
+                ok = "yes" if o["success_rate"] >= FEASIBILITY_TARGET else "no"
+                lines.append(f"| {split} | {name} | {100 * o['success_rate']:.0f}% ({o['episodes']} ep.) | "
+                             f"{o['controller']} | {ok} |")
     return "\n".join(lines) + "\n"
 
 

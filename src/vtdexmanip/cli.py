@@ -329,8 +329,8 @@ def cmd_calibrate(args) -> int:
         if args.feasibility_run:
             add_feasibility_policy(card, args.feasibility_run, episodes=args.feasibility_episodes,
                                    stochastic=args.feasibility_stochastic,
-                                   log=(lambda *a, **k: None) if quiet else print)
-            card["feasibility_policy"]["command"] = "vtdex calibrate " + " ".join(sys.argv[2:])
+                                   log=(lambda *a, **k: None) if quiet else print,
+                                   command="vtdex calibrate " + " ".join(sys.argv[2:]))
     except ValueError as e:
         print(f"vtdex calibrate: {e}", file=sys.stderr)
         return 2

@@ -52,3 +52,28 @@ def test_card_records_the_published_controller(task):
         published = json.load(f)
     assert published["iteration"] == entry["iteration"]
     assert entry["actor_privileged"] is True
+
+
+# specialist folder -> (task, object, episodes, least success asked): fine-tuned on the objects its task's
+# generalist leaves below 90 % (docs/results/feasibility/README.md, "Specialists")
+SPECIALISTS = {
+    "faucet_kitchen_lever_s1.1": ("faucet", "kitchen_lever_s1.1", 4, 0.75),  # 100 % in its card
+}
+
+
+@pytest.mark.parametrize("name", sorted(SPECIALISTS))
+def test_published_specialist_solves_its_object_and_its_card_counts_it(tmp_path, name):
+    task, obj, episodes, least = SPECIALISTS[name]
+    src = os.path.join(PUBLISHED, "specialists", name)
+    run = tmp_path / name
+    shutil.copytree(src, run)
+    res = evaluate(str(run), objects=(obj,), episodes=episodes, num_envs=episodes, seed=7)
+    rate = res["splits"]["objects"]["objects"][obj]["success_rate"]
+    assert rate >= least, f"{name} solved {obj} in {rate:.0%} of {episodes} episodes"
+    with open(os.path.join(ROOT, "docs", "calibration", f"{task}.json")) as f:
+        card = json.load(f)
+    rel = os.path.join("docs", "results", "feasibility", "specialists", name)
+    assert any(e["run"] == rel and obj in e["objects"] for e in card["feasibility_specialists"].values())
+    split = "seen" if obj in card["feasibility_best"]["seen"]["objects"] else "unseen"
+    best = card["feasibility_best"][split]["objects"][obj]
+    assert best["success_rate"] >= 0.9 and rel in best["controller"]

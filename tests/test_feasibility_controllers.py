@@ -58,6 +58,7 @@ def test_card_records_the_published_controller(task):
 # generalist leaves below 90 % (docs/results/feasibility/README.md, "Specialists")
 SPECIALISTS = {
     "faucet_kitchen_lever_s1.1": ("faucet", "kitchen_lever_s1.1", 4, 0.75),  # 100 % in its card
+    "lever_clamp_hanger_padlock": ("lever", "padlock_s1.1", 8, 0.625),  # 95 % in its card
 }
 
 

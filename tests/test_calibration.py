@@ -243,7 +243,8 @@ def test_a_specialist_fine_tuned_on_one_object_joins_the_card(tmp_path, capsys):
     md = (cards / "bottle_cap.md").read_text()
     assert "feasibility specialist (PPO `t` on its objects only, fine-tuned from" in md
     assert "Best closed-loop controller per object" in md
-    # the same run again replaces its entry instead of adding one
+    # the same run again replaces its entry instead of adding one; --feasibility-seed is stored with it
     assert main(["calibrate", "--task", "bottle_cap", "--feasibility-run", str(spec), "--feasibility-episodes", "1",
-                 "--out", str(cards)]) == 0
-    assert len(json.load(open(cards / "bottle_cap.json"))["feasibility_specialists"]) == 1
+                 "--feasibility-seed", "777", "--out", str(cards)]) == 0
+    (entry,) = json.load(open(cards / "bottle_cap.json"))["feasibility_specialists"].values()
+    assert entry["seed"] == 777

@@ -519,7 +519,8 @@ def card_markdown(card: dict, command: str) -> str:
         reward = (" trained with " + ", ".join(f"{k}={v}" for k, v in e["trained_reward_set"].items())
                   if e.get("trained_reward_set") else "")
         lines.append(f"| feasibility specialist (PPO `{e['method']}`{reward} on its objects only{start}; "
-                     f"{e['env_steps'] / 1e6:.2f}M env steps, {e['actions']} actions) | {names} | | | | |")
+                     f"{e['env_steps'] / 1e6:.2f}M env steps, {e['actions']} actions, {e['episodes_per_object']} ep. per "
+                     f"object, reset seed {e['seed']}) | {names} | | | | |")
     lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",
               "| term | seen | unseen |", "|---|---|---|"]
     rs = card["reward_terms_random"]

@@ -328,7 +328,7 @@ def cmd_calibrate(args) -> int:
             card["feasibility_searches"][args.motion]["command"] = "vtdex calibrate " + " ".join(sys.argv[2:])
         if args.feasibility_run:
             add_feasibility_policy(card, args.feasibility_run, episodes=args.feasibility_episodes,
-                                   stochastic=args.feasibility_stochastic,
+                                   stochastic=args.feasibility_stochastic, seed=args.feasibility_seed,
                                    log=(lambda *a, **k: None) if quiet else print,
                                    command="vtdex calibrate " + " ".join(sys.argv[2:]))
     except ValueError as e:
@@ -522,6 +522,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate this run (e.g. `vtdex train --actor-privileged`) per object as the card's "
                         "closed-loop feasibility controller; --feasibility-episodes per object; adds to the "
                         "card in --out when there is one")
+    p.add_argument("--feasibility-seed", type=int, default=12345,
+                   help="seed of --feasibility-run's evaluation resets (default 12345; give another one when a "
+                        "checkpoint was chosen on those, so that the card's rates are measured on fresh resets)")
     p.add_argument("--feasibility-stochastic", action="store_true",
                    help="--feasibility-run samples actions from the policy's Gaussian (default: the mean action)")
     p.add_argument("--feasibility-only", action="store_true",

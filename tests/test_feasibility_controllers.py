@@ -59,6 +59,8 @@ def test_card_records_the_published_controller(task):
 SPECIALISTS = {
     "faucet_kitchen_lever_s1.1": ("faucet", "kitchen_lever_s1.1", 4, 0.75),  # 100 % in its card
     "lever_clamp_hanger_padlock": ("lever", "padlock_s1.1", 8, 0.625),  # 95 % in its card
+    "lever_clamp_hanger_s0.9": ("lever", "clamp_hanger_s0.9", 8, 0.625),  # 95 % in its card
+    "table_reorient_round4": ("table_reorient", "apple", 8, 0.625),  # 85 % mean / 90 % sampled in its card
 }
 
 

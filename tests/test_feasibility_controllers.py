@@ -61,6 +61,8 @@ SPECIALISTS = {
     "lever_clamp_hanger_padlock": ("lever", "padlock_s1.1", 8, 0.625),  # 95 % in its card
     "lever_clamp_hanger_s0.9": ("lever", "clamp_hanger_s0.9", 8, 0.625),  # 95 % in its card
     "table_reorient_round4": ("table_reorient", "apple", 8, 0.625),  # 85 % mean / 90 % sampled in its card
+    "lever_clamp_hanger": ("lever", "clamp_hanger", 8, 0.75),  # 95 % in its card
+    "inhand_reorient_yogurt_soup": ("inhand_reorient", "yogurt_cup", 8, 0.5),  # 85 % mean / 90 % sampled
 }
 
 

@@ -361,7 +361,6 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
     of all of them. `command` is stored with the entry."""
     from .rl.evaluate import evaluate
     from .rl.run_config import run_config_from_dir
-    from .rl.train import policy_groups
     from .tasks.registry import get_task_class
 
     cfg = run_config_from_dir(run_dir)
@@ -376,18 +375,7 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
     if cfg.objects:  # a specialist: trained (often fine-tuned, `vtdex train --init-from`) on a few objects
         return _add_specialist(card, run_dir, cfg, episodes, seed, num_envs, log, stochastic, command)
     res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed, stochastic=stochastic)
-    preset = cfg.resolved_preset()
-    sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,
-                                                     cfg.actor_privileged)  # hand-over's actor always does
-    entry = {"run": _run_path(run_dir), "method": cfg.method, "actor_privileged": sees_privileged,
-             "iteration": res["iteration"],
-             "env_steps": int(res["iteration"] * preset.num_envs * preset.num_steps_per_env),
-             "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET,
-             "actions": "sampled" if stochastic else "mean"}
-    if cfg.task_set:  # reward-only overrides: success and termination are the task's own
-        entry["trained_reward_set"] = dict(cfg.task_set)
-    if command:
-        entry["command"] = command
+    entry = _controller_entry(run_dir, cfg, res["iteration"], episodes, seed, stochastic, command)
     for split, e in res["splits"].items():
         rates = [o["success_rate"] for o in e["objects"].values()]
         entry[split] = {"success_rate": e["success_rate"], "objects": e["objects"],
@@ -410,11 +398,29 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
     return card
 
 
+def _controller_entry(run_dir, cfg, iteration, episodes, seed, stochastic, command) -> dict:
+    """What a card stores about a closed-loop controller, besides its rates."""
+    from .rl.train import policy_groups
+    from .tasks.registry import get_task_class
+
+    preset = cfg.resolved_preset()
+    sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,
+                                                     cfg.actor_privileged)  # hand-over's actor always does
+    entry = {"run": _run_path(run_dir), "method": cfg.method, "actor_privileged": sees_privileged,
+             "iteration": iteration, "env_steps": int(iteration * preset.num_envs * preset.num_steps_per_env),
+             "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET,
+             "actions": "sampled" if stochastic else "mean"}
+    if cfg.task_set:  # reward-only overrides: success and termination are the task's own
+        entry["trained_reward_set"] = dict(cfg.task_set)
+    if command:
+        entry["command"] = command
+    return entry
+
+
 def _add_specialist(card, run_dir, cfg, episodes, seed, num_envs, log, stochastic, command) -> dict:
     """Evaluate a run trained on a few of the task's own objects on exactly those and keep it in
     ``card["feasibility_specialists"]`` (one entry per run folder and action kind)."""
     from .rl.evaluate import evaluate
-    from .rl.train import policy_groups
     from .tasks.registry import get_task_class
 
     task = get_task_class(cfg.task)()
@@ -426,20 +432,9 @@ def _add_specialist(card, run_dir, cfg, episodes, seed, num_envs, log, stochasti
     res = evaluate(run_dir, objects=tuple(cfg.objects), episodes=episodes, num_envs=num_envs, seed=seed,
                    stochastic=stochastic)
     (objs,) = [e["objects"] for e in res["splits"].values()]
-    preset = cfg.resolved_preset()
-    sees_privileged = "privileged" in policy_groups(cfg.method, get_task_class(cfg.task), cfg.privileged,
-                                                     cfg.actor_privileged)
-    entry = {"run": _run_path(run_dir), "method": cfg.method, "actor_privileged": sees_privileged,
-             "iteration": res["iteration"],
-             "env_steps": int(res["iteration"] * preset.num_envs * preset.num_steps_per_env),
-             "init_from": _run_path(cfg.init_from) if cfg.init_from else None,
-             "episodes_per_object": episodes, "seed": seed, "target": FEASIBILITY_TARGET,
-             "actions": "sampled" if stochastic else "mean",
-             "objects": {name: {**o, "split": split_of[name]} for name, o in objs.items()}}
-    if command:
-        entry["command"] = command
-    if cfg.task_set:
-        entry["trained_reward_set"] = dict(cfg.task_set)
+    entry = _controller_entry(run_dir, cfg, res["iteration"], episodes, seed, stochastic, command)
+    entry["init_from"] = _run_path(cfg.init_from) if cfg.init_from else None
+    entry["objects"] = {name: {**o, "split": split_of[name]} for name, o in objs.items()}
     for name, o in objs.items():
         log(f"{card['task']} specialist {entry['run']} ({entry['actions']} actions) on {name}: "
             f"{100 * o['success_rate']:.0f}% of {o['episodes']}")

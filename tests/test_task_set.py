@@ -64,7 +64,9 @@ def test_a_run_keeps_its_overrides_and_eval_rebuilds_them(tmp_path, monkeypatch,
     assert not (tmp_path / "x").exists()
     from vtdexmanip.calibrate import add_feasibility_policy  # a changed task proves nothing about the card's
 
-    with pytest.raises(ValueError, match="trained on a changed task"):
+    data["run"]["task_set"] = {"spin_clip": "2", "episode_length": "300"}  # spin_clip alone: reward-only, allowed
+    (run / "config.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="trained on a changed task .*: episode_length change more than its reward"):
         add_feasibility_policy({"task": "table_reorient"}, str(run))
 
 

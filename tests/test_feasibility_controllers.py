@@ -63,6 +63,7 @@ SPECIALISTS = {
     "table_reorient_round4": ("table_reorient", "apple", 8, 0.625),  # 85 % mean / 90 % sampled in its card
     "lever_clamp_hanger": ("lever", "clamp_hanger", 8, 0.75),  # 95 % in its card
     "inhand_reorient_yogurt_soup": ("inhand_reorient", "yogurt_cup", 8, 0.5),  # 85 % mean / 90 % sampled
+    "inhand_reorient_soup_can": ("inhand_reorient", "soup_can", 8, 0.75),  # 80 % mean / 95 % sampled
 }
 
 

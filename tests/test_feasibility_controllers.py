@@ -64,7 +64,7 @@ SPECIALISTS = {
     "lever_clamp_hanger": ("lever", "clamp_hanger", 8, 0.75),  # 95 % in its card
     "inhand_reorient_yogurt_soup": ("inhand_reorient", "yogurt_cup", 8, 0.5),  # 85 % mean / 90 % sampled
     "inhand_reorient_soup_can": ("inhand_reorient", "soup_can", 8, 0.75),  # 80 % mean / 95 % sampled
-    "inhand_reorient_rubber_duck": ("inhand_reorient", "rubber_duck", 8, 0.625),  # 90 % mean / 85 % sampled
+    "inhand_reorient_rubber_duck": ("inhand_reorient", "rubber_duck", 8, 0.625),  # 90 % mean / 85 % sampled (3.69M)
     "table_reorient_orange": ("table_reorient", "orange", 8, 0.75),  # 100 % mean / 75 % sampled
     "table_reorient_soup_can": ("table_reorient", "soup_can", 8, 0.75),  # 95 % mean / 85 % sampled
 }

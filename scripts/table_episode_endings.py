@@ -29,7 +29,8 @@ def main() -> None:
     cfg = run_config_from_dir(args.run)
     if cfg.task != "table_reorient":
         raise SystemExit(f"{args.run} is a {cfg.task!r} run; this script reads table_reorient runs")
-    env, vec, _ = build_run_env(cfg, args.num_envs, args.seed, "seen", dr=False)
+    objects = list(cfg.objects) or None  # a specialist (`vtdex train --object`): its own objects
+    env, vec, _ = build_run_env(cfg, args.num_envs, args.seed, "seen", objects=objects, dr=False)
     policy = load_policy(args.run, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)
     task, n = env.task, env.num_envs
     obs = vec.get_observations()
@@ -52,7 +53,9 @@ def main() -> None:
             ends.append((bool(ok), int(length), d_xy[i], tilt[i], min_rot[i], peak_spin[i]))
             min_rot[i], peak_spin[i] = np.inf, 0.0
     ok, length, dxy, tl, rot, spin = (np.array(c) for c in zip(*ends[:args.episodes]))
-    print(f"{len(ok)} episodes ({'sampled' if args.stochastic else 'mean'} actions): success {100 * ok.mean():.1f} %")
+    names = sorted({o.name for o in env.objects})
+    print(f"{len(ok)} episodes ({'sampled' if args.stochastic else 'mean'} actions) on {', '.join(names)}: "
+          f"success {100 * ok.mean():.1f} %")
     print(f"length median {np.median(length):.0f} steps; last xy offset median {100 * np.median(dxy):.1f} cm, "
           f"{100 * np.mean(dxy > 0.035):.0f} % beyond 3.5 cm (the fall distance is 5 cm); last tilt median "
           f"{np.median(tl):.1f} deg, {100 * np.mean(tl > 30):.0f} % beyond 30 deg")

@@ -67,6 +67,7 @@ SPECIALISTS = {
     "inhand_reorient_rubber_duck": ("inhand_reorient", "rubber_duck", 8, 0.625),  # 90 % mean / 85 % sampled (3.69M)
     "table_reorient_orange": ("table_reorient", "orange", 8, 0.75),  # 100 % mean / 75 % sampled
     "table_reorient_soup_can": ("table_reorient", "soup_can", 8, 0.75),  # 95 % mean / 85 % sampled
+    "inhand_reorient_tuna_can": ("inhand_reorient", "tuna_can", 8, 0.75),  # 80 % mean / 90 % sampled (10.65M)
 }
 
 

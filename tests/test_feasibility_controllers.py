@@ -69,6 +69,8 @@ SPECIALISTS = {
     "table_reorient_soup_can": ("table_reorient", "soup_can", 8, 0.75),  # 95 % mean / 85 % sampled
     "inhand_reorient_tuna_can": ("inhand_reorient", "tuna_can", 8, 0.75),  # 80 % mean / 90 % sampled (10.65M)
 }
+BELOW_TARGET: dict[str, float] = {}
+"""Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 
 @pytest.mark.parametrize("name", sorted(SPECIALISTS))
@@ -86,4 +88,8 @@ def test_published_specialist_solves_its_object_and_its_card_counts_it(tmp_path,
     assert any(e["run"] == rel and obj in e["objects"] for e in card["feasibility_specialists"].values())
     split = "seen" if obj in card["feasibility_best"]["seen"]["objects"] else "unseen"
     best = card["feasibility_best"][split]["objects"][obj]
-    assert best["success_rate"] >= 0.9 and rel in best["controller"]
+    assert rel in best["controller"]  # the best controller the card knows for this object
+    if name in BELOW_TARGET:  # published as the object's best controller, short of 90 %
+        assert BELOW_TARGET[name] <= best["success_rate"] < 0.9
+    else:
+        assert best["success_rate"] >= 0.9

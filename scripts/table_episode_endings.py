@@ -29,7 +29,7 @@ def main() -> None:
     cfg = run_config_from_dir(args.run)
     if cfg.task != "table_reorient":
         raise SystemExit(f"{args.run} is a {cfg.task!r} run; this script reads table_reorient runs")
-    objects = list(cfg.objects) or None  # a specialist (`vtdex train --object`): its own objects
+    objects = list(cfg.objects) if cfg.objects else None  # a specialist (`vtdex train --object`): its own objects
     env, vec, _ = build_run_env(cfg, args.num_envs, args.seed, "seen", objects=objects, dr=False)
     policy = load_policy(args.run, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)
     task, n = env.task, env.num_envs

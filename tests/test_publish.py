@@ -62,3 +62,24 @@ def test_resumable_publish_continues_the_run(tmp_path, run):
     rows = [json.loads(line) for line in (pub / "history.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 2, 3]
     assert load_checkpoint(str(pub))["iteration"] == 3
+
+
+def test_an_earlier_checkpoint_is_published_with_the_history_up_to_it(tmp_path, monkeypatch):
+    monkeypatch.setitem(tr.PRESETS, "quick", tr.dataclasses.replace(tr.PRESETS["quick"], num_steps_per_env=4,
+                                                                     hidden_dims=(16,), save_interval=2))
+    run = tmp_path / "run"
+    train(RunConfig(method="base", num_envs=2, iterations=4, nthread=1, out=str(run)), quiet=True)
+    with open(run / "history.jsonl", "a") as fh:
+        fh.write('{"iteration": 5, "env_st')  # a killed run's half-written line
+    pub = tmp_path / "pub"
+    manifest = publish_run(str(run), str(pub), checkpoint=str(run / "checkpoints" / "model_2.pt"), resumable=True)
+    assert manifest["iteration"] == 2
+    rows = [json.loads(line) for line in (pub / "history.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2]
+    train(RunConfig(method="base", num_envs=2, iterations=3, nthread=1), resume=str(pub), quiet=True)
+    rows = [json.loads(line) for line in (pub / "history.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3]
+    # the run's own latest publishes all its complete rows
+    publish_run(str(run), str(tmp_path / "pub_last"))
+    rows = [json.loads(line) for line in (tmp_path / "pub_last" / "history.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]

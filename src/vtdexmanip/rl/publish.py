@@ -4,7 +4,7 @@ feasibility controllers, which live in the repository so that anyone can re-eval
 
     vtdex publish RUN_DIR --out docs/results/feasibility/faucet [--resumable] [--checkpoint PATH]
 
-The folder holds ``config.json``, ``history.jsonl``, the run's evaluation JSONs and
+The folder holds ``config.json``, ``history.jsonl`` (up to the published checkpoint's iteration), the run's evaluation JSONs and
 ``checkpoints/latest.pt``: the actor alone by default (under 1 MB; evaluates, cannot resume), or the
 full checkpoint with ``resumable`` (optimizer and simulation state: the run continues exactly where it
 stopped). ``published.json`` records the source, the iteration and a SHA-256 of what is published (config,
@@ -17,6 +17,7 @@ from __future__ import annotations
 import fnmatch
 import glob
 import hashlib
+import json
 import os
 import shutil
 import tempfile
@@ -33,6 +34,22 @@ def _sha256(path: str) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def _copy_history_until(src: str, dst: str, iteration: int) -> None:
+    """The run's history up to the published checkpoint's `iteration` (an earlier ``--checkpoint`` than the
+    run's last gets no rows of the iterations after it; a half-written last line of a killed run is dropped)."""
+    kept = []
+    with open(src) as fh:
+        for line in fh:
+            try:
+                row = json.loads(line)
+            except ValueError:
+                continue
+            if int(row.get("iteration", 0)) <= iteration:
+                kept.append(json.dumps(row) + "\n")
+    with open(dst, "w") as fh:
+        fh.writelines(kept)
 
 
 def publish_run(run_dir: str, out_dir: str, checkpoint: str | None = None, resumable: bool = False,
@@ -62,7 +79,7 @@ def publish_run(run_dir: str, out_dir: str, checkpoint: str | None = None, resum
         shutil.copy2(config, os.path.join(tmp, "config.json"))
         history = os.path.join(run_dir, "history.jsonl")
         if os.path.isfile(history):
-            shutil.copy2(history, os.path.join(tmp, "history.jsonl"))
+            _copy_history_until(history, os.path.join(tmp, "history.jsonl"), int(state.get("iteration", 0)))
         for pattern in _EXTRA:
             for f in sorted(glob.glob(os.path.join(run_dir, pattern))):
                 shutil.copy2(f, os.path.join(tmp, os.path.basename(f)))

@@ -68,11 +68,12 @@ SPECIALISTS = {
     "table_reorient_orange": ("table_reorient", "orange", 8, 0.75),  # 100 % mean / 75 % sampled
     "table_reorient_soup_can": ("table_reorient", "soup_can", 8, 0.75),  # 95 % mean / 85 % sampled
     "inhand_reorient_tuna_can": ("inhand_reorient", "tuna_can", 8, 0.75),  # 80 % mean / 90 % sampled (10.65M)
-    "table_reorient_rubiks_cube": ("table_reorient", "rubiks_cube", 8, 0.75),  # 75 % mean / 75 % sampled (24.6M)
-    "table_reorient_potted_meat_can": ("table_reorient", "potted_meat_can", 8, 0.625),  # 55 / 55 % (18.4M)
-    "table_reorient_mug": ("table_reorient", "mug", 8, 0.5),  # 90 % mean / 75 % sampled (12.3M)
+    "table_reorient_rubiks_cube": ("table_reorient", "rubiks_cube", 8, 0.75),  # 100 % mean / 85 % sampled (29.0M)
+    "table_reorient_potted_meat_can": ("table_reorient", "potted_meat_can", 8, 0.625),  # 65 / 80 % (28.7M)
+    "table_reorient_mug": ("table_reorient", "mug", 8, 0.75),  # 95 % mean / 90 % sampled (24.6M)
+    "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 95 % mean / 100 % sampled (16.4M)
 }
-BELOW_TARGET: dict[str, float] = {"table_reorient_rubiks_cube": 0.75, "table_reorient_potted_meat_can": 0.55}
+BELOW_TARGET: dict[str, float] = {"table_reorient_potted_meat_can": 0.8}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 

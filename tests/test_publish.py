@@ -83,3 +83,8 @@ def test_an_earlier_checkpoint_is_published_with_the_history_up_to_it(tmp_path, 
     publish_run(str(run), str(tmp_path / "pub_last"))
     rows = [json.loads(line) for line in (tmp_path / "pub_last" / "history.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    full = [json.loads(line) for line in (run / "history.jsonl").read_text().splitlines()[:4]]
+    assert rows[0].keys() == full[0].keys()
+    for a, b in zip(rows, full):  # floats to 6 significant digits, the rest as it was
+        for k, v in b.items():
+            assert a[k] == pytest.approx(v, rel=1e-5, abs=1e-12) if isinstance(v, float) else a[k] == v, k

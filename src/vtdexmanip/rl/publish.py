@@ -4,7 +4,7 @@ feasibility controllers, which live in the repository so that anyone can re-eval
 
     vtdex publish RUN_DIR --out docs/results/feasibility/faucet [--resumable] [--checkpoint PATH]
 
-The folder holds ``config.json``, ``history.jsonl`` (up to the published checkpoint's iteration), the run's evaluation JSONs and
+The folder holds ``config.json``, ``history.jsonl`` (up to the published checkpoint's iteration, floats to 6 digits), the run's evaluation JSONs and
 ``checkpoints/latest.pt``: the actor alone by default (under 1 MB; evaluates, cannot resume), or the
 full checkpoint with ``resumable`` (optimizer and simulation state: the run continues exactly where it
 stopped). ``published.json`` records the source, the iteration and a SHA-256 of what is published (config,
@@ -38,7 +38,8 @@ def _sha256(path: str) -> str:
 
 def _copy_history_until(src: str, dst: str, iteration: int) -> None:
     """The run's history up to the published checkpoint's `iteration` (an earlier ``--checkpoint`` than the
-    run's last gets no rows of the iterations after it; a half-written last line of a killed run is dropped)."""
+    run's last gets no rows of the iterations after it; a half-written last line of a killed run is dropped),
+    its floats kept to 6 significant digits: a 7000-iteration history is 5 MB at full precision, 3 MB so."""
     kept = []
     with open(src) as fh:
         for line in fh:
@@ -47,7 +48,8 @@ def _copy_history_until(src: str, dst: str, iteration: int) -> None:
             except ValueError:
                 continue
             if int(row.get("iteration", 0)) <= iteration:
-                kept.append(json.dumps(row) + "\n")
+                kept.append(json.dumps({k: float(f"{v:.6g}") if isinstance(v, float) else v
+                                        for k, v in row.items()}) + "\n")
     with open(dst, "w") as fh:
         fh.writelines(kept)
 

@@ -24,6 +24,7 @@ import tempfile
 
 from ..atomic import atomic_write_json
 from .checkpointing import load_checkpoint, policy_only_checkpoint
+from .train_log import history_rows_until
 
 _EXTRA = ("eval*.json",)
 
@@ -38,20 +39,12 @@ def _sha256(path: str) -> str:
 
 def _copy_history_until(src: str, dst: str, iteration: int) -> None:
     """The run's history up to the published checkpoint's `iteration` (an earlier ``--checkpoint`` than the
-    run's last gets no rows of the iterations after it; a half-written last line of a killed run is dropped),
-    its floats kept to 6 significant digits: a 7000-iteration history is 5 MB at full precision, 3 MB so."""
-    kept = []
-    with open(src) as fh:
-        for line in fh:
-            try:
-                row = json.loads(line)
-            except ValueError:
-                continue
-            if int(row.get("iteration", 0)) <= iteration:
-                kept.append(json.dumps({k: float(f"{v:.6g}") if isinstance(v, float) else v
-                                        for k, v in row.items()}) + "\n")
+    run's last gets no rows of the iterations after it), its floats kept to 6 significant digits: a
+    7000-iteration history is 5.2 MB at full precision, 4 MB so."""
+    rows = history_rows_until(src, iteration)
     with open(dst, "w") as fh:
-        fh.writelines(kept)
+        fh.writelines(json.dumps({k: float(f"{v:.6g}") if isinstance(v, float) else v for k, v in row.items()})
+                      + "\n" for row in rows)
 
 
 def publish_run(run_dir: str, out_dir: str, checkpoint: str | None = None, resumable: bool = False,

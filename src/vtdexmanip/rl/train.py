@@ -41,8 +41,8 @@ from .checkpointing import (RunPolicy, load_checkpoint, load_policy, load_policy
 from .run_config import (PAPER_SIXTEEN_MINIBATCHES, PAPER_TASK_OVERRIDES, PRESETS, PPOPreset,  # noqa: F401
                          RunConfig, run_config_from_dict, run_config_from_dir)
 from .signals import announce_stop, install_stop_handlers, restore_handlers
-from .train_log import (LOG_EVERY, LOG_SECONDS, PlainLog, describe_row, progress_bar, tb_name,  # noqa: F401
-                        write_history_row)
+from .train_log import (LOG_EVERY, LOG_SECONDS, PlainLog, describe_row, history_rows_until,  # noqa: F401
+                        progress_bar, tb_name, write_history_row)
 
 
 def atomic_write_json(path: str, obj: Any) -> None:
@@ -291,15 +291,7 @@ class Trainer:
         (a half-written last line of a killed run goes too)."""
         if not os.path.exists(self.history_path):
             return
-        kept = []
-        with open(self.history_path) as fh:
-            for line in fh:
-                try:
-                    row = json.loads(line)
-                except ValueError:
-                    continue
-                if row["iteration"] <= self.iteration:
-                    kept.append(row)
+        kept = history_rows_until(self.history_path, self.iteration)
         atomic_write_bytes(self.history_path, "".join(json.dumps(r) + "\n" for r in kept).encode())
 
     # -- the loop ------------------------------------------------------------------------------------------------

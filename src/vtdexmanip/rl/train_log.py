@@ -28,6 +28,23 @@ def write_history_row(writer, history_path: str, row: dict) -> None:
         fh.write(json.dumps(row) + "\n")
 
 
+def history_rows_until(history_path: str, iteration: int) -> list[dict]:
+    """The rows of history.jsonl up to `iteration` (later ones belong to a run that was not saved, or to a
+    checkpoint after the one published); a half-written last line of a killed run is dropped."""
+    import json
+
+    kept = []
+    with open(history_path) as fh:
+        for line in fh:
+            try:
+                row = json.loads(line)
+            except ValueError:
+                continue
+            if row["iteration"] <= iteration:
+                kept.append(row)
+    return kept
+
+
 def describe_row(cfg, row: dict) -> str:
     sr = row["success_rate"]
     pm = row["mean_progress_max"]

@@ -61,6 +61,14 @@ def main() -> None:
           f"{np.median(tl):.1f} deg, {100 * np.mean(tl > 30):.0f} % beyond 30 deg")
     print(f"closest approach to the goal orientation: median {np.median(rot):.2f} rad; peak |omega_z| median "
           f"{np.median(spin):.1f} rad/s")
+    fail = ~ok
+    if fail.any():  # a failed episode ran out of time, or ended early: slid away or tipped over
+        timeout = fail & (length >= task.config.episode_length)
+        tipped = fail & ~timeout & (tl > 30)
+        slid = fail & ~timeout & ~tipped
+        print(f"failures {fail.sum()}: {timeout.sum()} ran out of time (closest approach median "
+              f"{np.median(rot[timeout]) if timeout.any() else float('nan'):.2f} rad), {slid.sum()} slid away, "
+              f"{tipped.sum()} tipped over; failed episodes' length median {np.median(length[fail]):.0f} steps")
     env.close()
 
 

@@ -24,3 +24,18 @@ def test_generalist_is_measured_on_the_seen_split():
     assert out.returncode == 0, out.stderr
     first = out.stdout.splitlines()[0]
     assert first.startswith("2 episodes (mean actions) on ") and "rubiks_cube" in first and "tuna_can" in first
+
+
+def test_failures_are_broken_down_into_causes_that_add_up():
+    import re
+    run = os.path.join(ROOT, "docs", "results", "feasibility", "table_reorient")
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "table_episode_endings.py"), run,
+                          "--episodes", "4", "--num-envs", "10", "--stochastic"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    rate = float(re.search(r"success ([\d.]+) %", out.stdout).group(1))
+    failed = round(4 * (1 - rate / 100))
+    m = re.search(r"failures (\d+): (\d+) ran out of time .* (\d+) slid away, (\d+) tipped over", out.stdout)
+    assert failed > 0, out.stdout  # the generalist, sampled, on seed 5: its first episodes fail
+    assert m is not None, out.stdout
+    assert int(m.group(1)) == failed and sum(int(g) for g in m.groups()[1:]) == failed, out.stdout

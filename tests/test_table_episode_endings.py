@@ -1,6 +1,7 @@
 """scripts/table_episode_endings.py reads a specialist on its own objects (it once measured every seen object)."""
 
 import os
+import re
 import subprocess
 import sys
 
@@ -27,7 +28,6 @@ def test_generalist_is_measured_on_the_seen_split():
 
 
 def test_failures_are_broken_down_into_causes_that_add_up():
-    import re
     run = os.path.join(ROOT, "docs", "results", "feasibility", "table_reorient")
     out = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "table_episode_endings.py"), run,
                           "--episodes", "4", "--num-envs", "10", "--stochastic"],

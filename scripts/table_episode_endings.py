@@ -66,8 +66,12 @@ def main() -> None:
         timeout = fail & (length >= task.config.episode_length)
         tipped = fail & ~timeout & (tl > 30)
         slid = fail & ~timeout & ~tipped
+        def closest(mask):  # how far the failed episodes had turned the object before they ended
+            return f"{np.median(rot[mask]):.2f}" if mask.any() else "nan"
+
         print(f"failures {fail.sum()}: {timeout.sum()} ran out of time (closest approach median "
-              f"{np.median(rot[timeout]) if timeout.any() else float('nan'):.2f} rad), {slid.sum()} slid away, "
+              f"{closest(timeout)} rad), {slid.sum()} slid away (closest approach median {closest(slid)} rad, "
+              f"after a median {np.median(length[slid]) if slid.any() else float('nan'):.0f} steps), "
               f"{tipped.sum()} tipped over; failed episodes' length median {np.median(length[fail]):.0f} steps")
     env.close()
 

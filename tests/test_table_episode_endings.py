@@ -35,7 +35,8 @@ def test_failures_are_broken_down_into_causes_that_add_up():
     assert out.returncode == 0, out.stderr
     rate = float(re.search(r"success ([\d.]+) %", out.stdout).group(1))
     failed = round(4 * (1 - rate / 100))
-    m = re.search(r"failures (\d+): (\d+) ran out of time .* (\d+) slid away, (\d+) tipped over", out.stdout)
+    m = re.search(r"failures (\d+): (\d+) ran out of time .* (\d+) slid away "
+                  r"\(closest approach median [\d.na]+ rad, .*\), (\d+) tipped over", out.stdout)
     assert failed > 0, out.stdout  # the generalist, sampled, on seed 5: its first episodes fail
     assert m is not None, out.stdout
     assert int(m.group(1)) == failed and sum(int(g) for g in m.groups()[1:]) == failed, out.stdout

@@ -71,7 +71,13 @@ def test_a_run_keeps_its_overrides_and_eval_rebuilds_them(tmp_path, monkeypatch,
 
 
 
-def test_reward_only_fields_change_the_reward_and_nothing_else():
+@pytest.mark.parametrize("task, fields, overrides", [
+    ("table_reorient", {"reward_scales", "spin_clip", "rotation_eps"},
+     {"reward_scales.distance": "50", "spin_clip": "2", "rotation_eps": "0.3"}),
+    ("handover", {"reward_scales", "dist_scale", "rot_scale", "temperature"},
+     {"reward_scales.success": "1", "rot_scale": "0", "dist_scale": "20", "temperature": "0.5"}),
+])
+def test_reward_only_fields_change_the_reward_and_nothing_else(task, fields, overrides):
     """A feasibility controller trained with reward-only overrides (calibrate accepts it) sees the same
     physics, observations, success and termination as the benchmark's task."""
     import numpy as np
@@ -79,10 +85,9 @@ def test_reward_only_fields_change_the_reward_and_nothing_else():
     from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
     from vtdexmanip.tasks.registry import get_task_class
 
-    cls = get_task_class("table_reorient")
-    assert set(cls.reward_only_fields) == {"reward_scales", "spin_clip", "rotation_eps"}
-    overrides = {"reward_scales.distance": "50", "spin_clip": "2", "rotation_eps": "0.3"}
-    envs = [VTDexEnv(make_task("table_reorient", overrides=o), EnvConfig(num_envs=2, seed=3, nthread=1))
+    cls = get_task_class(task)
+    assert set(cls.reward_only_fields) == fields
+    envs = [VTDexEnv(make_task(task, overrides=o), EnvConfig(num_envs=2, seed=3, nthread=1))
             for o in ({}, overrides)]
     for e in envs:
         e.reset()

@@ -164,6 +164,7 @@ class HandoverTask(Task):
     actor_privileged = True
     progress_label = "fraction of the start-goal distance covered"
     array_backends = ("numpy", "torch")
+    reward_only_fields = ("reward_scales", "dist_scale", "rot_scale", "temperature")
 
     @classmethod
     def default_config(cls) -> HandoverConfig:

@@ -123,6 +123,9 @@ def cmd_train(args) -> int:
     if args.resume and args.task_set:
         raise ValueError(f"--task-set cannot change a resumed run: {args.resume} keeps the task overrides of its "
                          "config.json ('task_set'); start a new run to change them")
+    if args.resume and args.ppo_set:
+        raise ValueError(f"--ppo-set cannot change a resumed run: {args.resume} keeps the PPO settings of its "
+                         "config.json ('ppo_set'); start a new run (e.g. --init-from it) to change them")
     if args.resume and args.init_from:
         raise ValueError(f"--init-from starts a new run from another run's policy; {args.resume} is resumed from its "
                          "own checkpoint: give one of --resume and --init-from")
@@ -135,7 +138,7 @@ def cmd_train(args) -> int:
     cfg = RunConfig(**ident, num_envs=args.num_envs,
                     iterations=args.iterations, nthread=args.threads, tactile=_tactile_config(args), out=args.out,
                     max_minutes=args.max_minutes, privileged=not args.no_privileged,
-                    actor_privileged=args.actor_privileged, task_set=_task_set(args),
+                    actor_privileged=args.actor_privileged, task_set=_task_set(args), ppo_set=_ppo_set(args),
                     objects=_train_objects(args), camera=args.camera,
                     image_size=args.image_size, render_workers=args.render_workers,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
@@ -175,6 +178,21 @@ def _task_set(args) -> dict:
         values[key] = value
     if values:
         task_config_with(args.task or TRAIN_DEFAULTS["task"], values)  # names the task's fields on a typo
+    return values
+
+
+def _ppo_set(args) -> dict:
+    """--ppo-set KEY=VALUE ... as a dict, checked against the PPO preset's fields before anything runs."""
+    from .rl.run_config import PRESETS, preset_with
+
+    values = {}
+    for item in args.ppo_set or []:
+        if "=" not in item:
+            raise ValueError(f"--ppo-set expects KEY=VALUE (e.g. desired_kl=0.008), got {item!r}")
+        key, value = (x.strip() for x in item.split("=", 1))
+        values[key] = value
+    if values:
+        preset_with(PRESETS[args.preset or TRAIN_DEFAULTS["preset"]], values)
     return values
 
 
@@ -466,6 +484,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="change a field of the task's config for a calibration study, e.g. spin_clip=2, or one "
                         "entry of a dict field, e.g. reward_scales.distance=50 (stored in the run; such a run "
                         "is not the benchmark's task); repeatable")
+    p.add_argument("--ppo-set", action="append", default=None, metavar="KEY=VALUE",
+                   help="change a field of the PPO preset, e.g. desired_kl=0.008, learning_rate=1e-4, "
+                        "num_mini_batches=8 or hidden_dims=512,256,128 (stored in the run; the task is "
+                        "unchanged); repeatable")
     p.add_argument("--camera", default="ego", choices=["ego", "arm", "third"])
     p.add_argument("--image-size", type=int, default=None, help="render size (default 224 paper, 112 quick)")
     p.add_argument("--render-workers", type=int, default=0, help="rendering processes (0 = in this process)")

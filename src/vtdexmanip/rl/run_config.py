@@ -59,6 +59,51 @@ PAPER_TASK_OVERRIDES: dict[str, dict] = {
 PAPER_SIXTEEN_MINIBATCHES = ("v_resnet18", "vt_resnet18")
 """The two ResNet18 methods use 16 minibatches in the original (4 elsewhere)."""
 
+PPO_SET_OWN_FLAGS = {"num_envs": "--num-envs", "iterations": "--iterations"}
+"""Preset fields with their own `vtdex train` option: --ppo-set refuses them and names the option."""
+
+
+def preset_with(preset: PPOPreset, overrides: dict) -> PPOPreset:
+    """`preset` with `overrides` ({field: value}, values as strings or numbers: `vtdex train --ppo-set`) applied,
+    each converted to the type of the field (``"1e-4"`` -> 1e-4 for learning_rate, ``"512,256"`` -> (512, 256)
+    for hidden_dims). An unknown field, a field with its own option or a value that does not convert (or is not
+    finite and positive where it must be) is a ValueError naming the fields."""
+    import math
+
+    fields = {f.name: getattr(preset, f.name) for f in dataclasses.fields(preset)}
+    values = {}
+    for key, value in overrides.items():
+        if key in PPO_SET_OWN_FLAGS:
+            raise ValueError(f"--ppo-set {key}: use {PPO_SET_OWN_FLAGS[key]} for it")
+        if key not in fields:
+            import difflib
+
+            close = difflib.get_close_matches(key, list(fields), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            settable = [k for k in fields if k not in PPO_SET_OWN_FLAGS]
+            raise ValueError(f"the PPO preset has no field {key!r}{hint}; its fields: {', '.join(settable)}")
+        default = fields[key]
+        try:
+            if isinstance(default, tuple):
+                parts = value if isinstance(value, (list, tuple)) else str(value).replace(",", " ").split()
+                new = tuple(int(x) for x in parts)
+                if not new or min(new) < 1:
+                    raise ValueError
+            elif isinstance(default, int):
+                new = int(value)
+                if new < 1:
+                    raise ValueError
+            else:
+                new = float(value)
+                if not math.isfinite(new) or new < 0:
+                    raise ValueError
+        except (TypeError, ValueError):
+            kind = ("positive integers separated by commas" if isinstance(default, tuple) else
+                    "a positive integer" if isinstance(default, int) else "a finite number >= 0")
+            raise ValueError(f"--ppo-set {key}={value!r}: expected {kind} (default {default!r})") from None
+        values[key] = new
+    return dataclasses.replace(preset, **values)
+
 
 @dataclass
 class RunConfig:
@@ -121,6 +166,10 @@ class RunConfig:
     dr: dict | None = None
     """Domain randomization of the training env (`vtdex train --dr`): a `sim2real.randomization.DRConfig`
     as a dict; None = off. Evaluation runs without it."""
+    ppo_set: dict = field(default_factory=dict)
+    """Overrides of the PPO preset's fields (`vtdex train --ppo-set KEY=VALUE`, e.g. desired_kl=0.008): for
+    tuning studies and feasibility controllers; the task is unchanged. Stored in config.json (its "preset"
+    part holds the values used)."""
 
     def __post_init__(self):
         self.tactile = TactileConfig.from_dict(self.tactile)
@@ -145,7 +194,7 @@ class RunConfig:
             p.num_envs = self.num_envs
         if self.iterations is not None:
             p.iterations = self.iterations
-        return p
+        return preset_with(p, self.ppo_set) if self.ppo_set else p
 
     def resolved_image_size(self) -> int:
         if self.image_size is not None:

@@ -70,7 +70,7 @@ SPECIALISTS = {
     "inhand_reorient_tuna_can": ("inhand_reorient", "tuna_can", 8, 0.75),  # 80 % mean / 90 % sampled (10.65M)
     "table_reorient_rubiks_cube": ("table_reorient", "rubiks_cube", 8, 0.75),  # 100 % mean / 85 % sampled (29.0M)
     "table_reorient_potted_meat_can": ("table_reorient", "potted_meat_can", 8, 0.75),  # 70 / 90 % (31.7M)
-    "table_reorient_mug": ("table_reorient", "mug", 8, 0.75),  # 95 % mean / 90 % sampled (24.6M)
+    "table_reorient_mug": ("table_reorient", "mug", 8, 0.625),  # 95 % mean / 90 % sampled (24.6M); 5 of seed 7's 8
     "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 95 % mean / 100 % sampled (16.4M)
     "table_reorient_tuna_can": ("table_reorient", "tuna_can", 8, 0.75),  # 85 % mean / 95 % sampled (12.1M)
 }

@@ -54,31 +54,31 @@ def envs_for(n_objects: int, episodes: int, cap: int = 64) -> int:
 
 
 def rollout(env, policy, episodes: int) -> RolloutResult:
-    """Step `env` with `policy(t, obs) -> actions` until every object has `episodes` finished episodes."""
+    """Step `env` with `policy(t, obs) -> actions` until every object has `episodes` finished episodes, counted
+    as an evaluation counts them (`rl.evaluate.EpisodeTally`: each env's first episodes, whatever their lengths)."""
+    from .rl.evaluate import EpisodeTally
+
     n_obj = len(env.objects)
-    counts = np.zeros(n_obj, dtype=int)
-    succ = np.zeros(n_obj)
-    prog = np.zeros(n_obj)
+    tally = EpisodeTally(env.num_envs, n_obj, episodes)
     sums: dict[str, float] = {}
     steps = 0
     obs, _ = env.reset(seed=env.cfg.seed)
     t0 = time.perf_counter()
     t = 0
-    while counts.min() < episodes:
+    while not tally.complete:
         obs, _, _, _, info = env.step(policy(t, obs))
         t += 1
         steps += env.num_envs
         for k, v in info["reward_terms"].items():
             sums[k] = sums.get(k, 0.0) + float(np.mean(v))
         ep = info.get("episode")
-        if ep is None:
-            continue
-        for obj, ok, pm in zip(ep["object"], ep["success"], ep["progress_max"]):
-            if counts[obj] < episodes:
-                counts[obj] += 1
-                succ[obj] += float(ok)
-                prog[obj] += float(pm)
+        if ep is not None:
+            tally.add(ep["ids"], ep["object"], ep["success"], ep["progress_max"])
     elapsed = time.perf_counter() - t0
+    kept = tally.kept()
+    counts = np.array([len(k) for k in kept])
+    succ = np.array([sum(e[2] for e in k) for k in kept], dtype=float)
+    prog = np.array([sum(e[3] for e in k) for k in kept])
     return RolloutResult(succ / counts, prog / counts, counts, {k: v / t for k, v in sums.items()}, steps / elapsed)
 
 

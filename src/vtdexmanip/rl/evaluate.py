@@ -25,7 +25,10 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
              seed: int = 12345, checkpoint: str | None = None, tactile: TactileConfig | dict | None = None,
              objects=None, backend: str | None = None, device: str | None = None, stochastic: bool = False,
              array_backend: str | None = None) -> dict:
-    """Roll out the mean action until `episodes` episodes per object have finished (with `stochastic`:
+    """Roll out the mean action until every env has finished its first ceil(`episodes` / envs per object)
+    episodes and report, per object, `episodes` of them taken round by round: every env's first episode, then
+    every env's second, ... (whatever their lengths: the first episodes to finish would favour short ones). With
+    `stochastic`:
     actions sampled from the policy's Gaussian, as in training, seeded by the run's seed; the file
     becomes ``eval_stochastic.json``; the benchmark's numbers are the mean action's).
 
@@ -94,25 +97,23 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
         if sp == CHOSEN_OBJECTS:
             chosen_names = names
         obs = vec.get_observations()
-        counts = np.zeros(len(names), dtype=int)
-        succ = np.zeros(len(names), dtype=int)
-        progress = [[] for _ in names]
+        tally = EpisodeTally(n_env, len(names), episodes)
         with torch.inference_mode():
-            while counts.min() < episodes:
+            while not tally.complete:
                 actions = policy(obs, stochastic=stochastic)
                 obs, _, _, _ = vec.step(actions)
                 ep = env.last_episode
                 if ep is None:
                     continue
                 if isinstance(ep["object"], torch.Tensor):  # torch mode: read when episodes end
-                    ep = {k: ep[k].cpu().numpy() for k in ("object", "success", "progress_max")}
-                for obj, ok, pm in zip(ep["object"], ep["success"], ep["progress_max"]):
-                    if counts[obj] < episodes:
-                        counts[obj] += 1
-                        succ[obj] += int(ok)
-                        progress[obj].append(float(pm))
-        per_object = {n: {"success_rate": succ[i] / counts[i], "episodes": int(counts[i]),
-                          "mean_progress_max": float(np.mean(progress[i]))} for i, n in enumerate(names)}
+                    ep = {k: ep[k].cpu().numpy() for k in ("ids", "object", "success", "progress_max")}
+                tally.add(ep["ids"], ep["object"], ep["success"], ep["progress_max"])
+        kept = tally.kept()
+        per_object = {n: {"success_rate": sum(e[2] for e in kept[i]) / len(kept[i]), "episodes": len(kept[i]),
+                          "mean_progress_max": float(np.mean([e[3] for e in kept[i]]))}
+                      for i, n in enumerate(names)}
+        counts = np.array([len(k) for k in kept])
+        succ = np.array([sum(e[2] for e in k) for k in kept])
         result["splits"][sp] = {"success_rate": float(succ.sum() / counts.sum()), "episodes": int(counts.sum()),
                                 "objects": per_object}
         if objs:
@@ -129,6 +130,37 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     atomic_write_json(os.path.join(run_dir, name), result)
     result["file"] = os.path.join(run_dir, name)
     return result
+
+
+class EpisodeTally:
+    """Which finished episodes an evaluation counts: each env's first ceil(episodes / envs of its object)
+    episodes, whatever their lengths, and per object the first `episodes` of those taken round by round (every
+    env's first episode, then every env's second, ...; env order within a round). Counting the first episodes
+    to *finish* instead would over-count short ones (early drops, quick successes) and miss long ones
+    (timeouts). Env i shows object i % num_objects (`VTDexEnv.object_index`)."""
+
+    def __init__(self, num_envs: int, num_objects: int, episodes: int):
+        if num_envs < num_objects:
+            raise ValueError(f"{num_envs} envs cannot show all {num_objects} objects: use at least {num_objects}")
+        self.episodes = episodes
+        per_object = np.bincount(np.arange(num_envs) % num_objects, minlength=num_objects)
+        self.quota = np.ceil(episodes / per_object[np.arange(num_envs) % num_objects]).astype(int)
+        self.done = np.zeros(num_envs, dtype=int)
+        self.finished: list[list[tuple[int, int, bool, float]]] = [[] for _ in range(num_objects)]
+
+    @property
+    def complete(self) -> bool:
+        return bool((self.done >= self.quota).all())
+
+    def add(self, ids, objects, success, progress_max) -> None:
+        for i, obj, ok, pm in zip(np.asarray(ids), objects, success, progress_max):
+            if self.done[i] < self.quota[i]:
+                self.finished[int(obj)].append((int(self.done[i]), int(i), bool(ok), float(pm)))
+                self.done[i] += 1
+
+    def kept(self) -> list[list[tuple[int, int, bool, float]]]:
+        """Per object, its counted episodes as (round, env, success, progress_max)."""
+        return [sorted(f)[:self.episodes] for f in self.finished]
 
 
 def _object_labels(objects, specs) -> list[str]:

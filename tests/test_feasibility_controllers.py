@@ -14,7 +14,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PUBLISHED = os.path.join(ROOT, "docs", "results", "feasibility")
 
 # task -> (a seen object, an unseen object, episodes per object, least success asked): objects at >= 90 % in
-# the card where the controller has some (the table controller solves at most 65 % of any object). Tasks in SAMPLED are checked with actions sampled from the policy's Gaussian, the better of
+# the card where the controller has some (the table controller solves at most 60 % of any object). Tasks in SAMPLED are checked with actions sampled from the policy's Gaussian, the better of
 # their card's two rows (BottleCap at 10.0M: sampled 100 % on both objects)
 CONTROLLERS = {
     "bottle_cap": ("juice_1l", "pill_bottle", 4, 0.75),
@@ -22,7 +22,7 @@ CONTROLLERS = {
     "lever": ("deadbolt", "gas_spring_s1.1", 4, 0.75),
     "handover": ("apple", "tennis_ball", 8, 0.375),
     "inhand_reorient": ("tennis_ball", "orange", 8, 0.625),  # 100 % / 100 % in its card (10.0M, mean action)
-    "table_reorient": ("apple", "orange", 8, 0.125),  # 65 % / 40 % in its card: solvable, far from 90 %
+    "table_reorient": ("apple", "orange", 8, 0.125),  # 60 % / 30 % in its card (mean): solvable, far from 90 %
 }
 SAMPLED = {"bottle_cap"}
 
@@ -60,21 +60,22 @@ SPECIALISTS = {
     "faucet_kitchen_lever_s1.1": ("faucet", "kitchen_lever_s1.1", 4, 0.75),  # 100 % in its card
     "lever_clamp_hanger_padlock": ("lever", "padlock_s1.1", 8, 0.625),  # 95 % in its card
     "lever_clamp_hanger_s0.9": ("lever", "clamp_hanger_s0.9", 8, 0.625),  # 95 % in its card
-    "table_reorient_round4": ("table_reorient", "apple", 8, 0.625),  # 85 % mean / 90 % sampled in its card
+    "table_reorient_round4": ("table_reorient", "apple", 8, 0.625),  # 70 % mean / 65 % sampled in its card
     "lever_clamp_hanger": ("lever", "clamp_hanger", 8, 0.75),  # 95 % in its card
-    "inhand_reorient_yogurt_soup": ("inhand_reorient", "yogurt_cup", 8, 0.5),  # 85 % mean / 90 % sampled
+    "inhand_reorient_yogurt_soup": ("inhand_reorient", "yogurt_cup", 8, 0.5),  # 90 % mean / 95 % sampled
     "inhand_reorient_soup_can": ("inhand_reorient", "soup_can", 8, 0.75),  # 80 % mean / 95 % sampled
-    "inhand_reorient_rubber_duck": ("inhand_reorient", "rubber_duck", 8, 0.625),  # 90 % mean / 85 % sampled (3.69M)
-    "table_reorient_orange": ("table_reorient", "orange", 8, 0.75),  # 100 % mean / 75 % sampled
-    "table_reorient_soup_can": ("table_reorient", "soup_can", 8, 0.75),  # 95 % mean / 85 % sampled
-    "inhand_reorient_tuna_can": ("inhand_reorient", "tuna_can", 8, 0.75),  # 80 % mean / 90 % sampled (10.65M)
-    "table_reorient_rubiks_cube": ("table_reorient", "rubiks_cube", 8, 0.75),  # 100 % mean / 85 % sampled (29.0M)
-    "table_reorient_potted_meat_can": ("table_reorient", "potted_meat_can", 8, 0.75),  # 70 / 90 % (31.7M)
-    "table_reorient_mug": ("table_reorient", "mug", 8, 0.625),  # 95 % mean / 90 % sampled (24.6M); 5 of seed 7's 8
-    "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 95 % mean / 100 % sampled (16.4M)
-    "table_reorient_tuna_can": ("table_reorient", "tuna_can", 8, 0.75),  # 85 % mean / 95 % sampled (12.1M)
+    "inhand_reorient_rubber_duck": ("inhand_reorient", "rubber_duck", 8, 0.625),  # 90 % mean / 80 % sampled (3.69M)
+    "table_reorient_orange": ("table_reorient", "orange", 8, 0.75),  # 75 % mean / 65 % sampled
+    "table_reorient_soup_can": ("table_reorient", "soup_can", 8, 0.75),  # 95 % mean / 70 % sampled
+    "inhand_reorient_tuna_can": ("inhand_reorient", "tuna_can", 8, 0.75),  # 85 % mean / 95 % sampled (10.65M)
+    "table_reorient_rubiks_cube": ("table_reorient", "rubiks_cube", 8, 0.75),  # 100 % mean / 80 % sampled (29.0M)
+    "table_reorient_potted_meat_can": ("table_reorient", "potted_meat_can", 8, 0.75),  # 75 / 95 % (31.7M)
+    "table_reorient_mug": ("table_reorient", "mug", 8, 0.625),  # 90 % mean / 75 % sampled (24.6M); 5 of seed 7's 8
+    "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 85 % mean / 85 % sampled (16.4M)
+    "table_reorient_tuna_can": ("table_reorient", "tuna_can", 8, 0.75),  # 75 % mean / 95 % sampled (12.1M)
 }
-BELOW_TARGET: dict[str, float] = {}
+BELOW_TARGET: dict[str, float] = {"table_reorient_round4": 0.7, "table_reorient_orange": 0.75,
+                                   "table_reorient_yogurt_cup": 0.85}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 

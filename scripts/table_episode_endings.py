@@ -1,5 +1,6 @@
 """How a Table Reorientation policy's episodes end: success, length, the object's last xy offset and tilt,
-its closest approach to the goal orientation and its peak spin (docs/calibration/README.md).
+its closest approach to the goal orientation and its peak spin (docs/calibration/README.md). Episodes are
+counted as `vtdex eval` counts them: every env's first ones, round by round, whatever their lengths.
 
     python scripts/table_episode_endings.py RUN_DIR [--stochastic] [--episodes 64]
 """
@@ -36,8 +37,11 @@ def main() -> None:
     obs = vec.get_observations()
     min_rot, peak_spin = np.full(n, np.inf), np.zeros(n)
     d_xy, tilt = np.zeros(n), np.zeros(n)
+    # every env's first episodes, round by round, whatever their lengths (as `vtdex eval` counts them)
+    quota = int(np.ceil(args.episodes / n))
+    done = np.zeros(n, dtype=int)
     ends = []
-    while len(ends) < args.episodes:
+    while done.min() < quota:
         with torch.inference_mode():
             actions = policy(obs, stochastic=args.stochastic)
         # the state before the step: the last one an ending episode shows (its env is reset in the step)
@@ -50,9 +54,12 @@ def main() -> None:
         if ep is None:
             continue
         for i, ok, length in zip(ep["ids"], ep["success"], ep["length"]):
-            ends.append((bool(ok), int(length), d_xy[i], tilt[i], min_rot[i], peak_spin[i]))
+            if done[i] < quota:
+                ends.append((int(done[i]), int(i), bool(ok), int(length), d_xy[i], tilt[i], min_rot[i], peak_spin[i]))
+                done[i] += 1
             min_rot[i], peak_spin[i] = np.inf, 0.0
-    ok, length, dxy, tl, rot, spin = (np.array(c) for c in zip(*ends[:args.episodes]))
+    ends = sorted(ends)[:args.episodes]
+    ok, length, dxy, tl, rot, spin = (np.array(c) for c in list(zip(*ends))[2:])
     names = sorted({o.name for o in env.objects})
     print(f"{len(ok)} episodes ({'sampled' if args.stochastic else 'mean'} actions) on {', '.join(names)}: "
           f"success {100 * ok.mean():.1f} %")

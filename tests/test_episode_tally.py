@@ -38,6 +38,9 @@ def test_rounds_fill_every_object_and_keep_exactly_the_asked_episodes():
         assert [r for r, _, _, _ in episodes] == [0, 0, 1, 1, 2]  # round by round; the last round partly
         assert [env for _, env, _, _ in episodes] == [obj, obj + 3, obj, obj + 3, obj]
     assert tally.done.tolist() == [3] * 6  # no env counts more than its rounds
+    counts, successes, progress = tally.per_object()
+    assert counts.tolist() == [5, 5, 5] and successes.tolist() == [3, 3, 3]  # env obj succeeds, env obj + 3 fails
+    assert progress.tolist() == [0.0, 0.0, 0.0]
     with pytest.raises(ValueError, match="2 envs cannot show all 3 objects"):
         EpisodeTally(num_envs=2, num_objects=3, episodes=2)
 

@@ -75,11 +75,8 @@ def rollout(env, policy, episodes: int) -> RolloutResult:
         if ep is not None:
             tally.add(ep["ids"], ep["object"], ep["success"], ep["progress_max"])
     elapsed = time.perf_counter() - t0
-    kept = tally.kept()
-    counts = np.array([len(k) for k in kept])
-    succ = np.array([sum(e[2] for e in k) for k in kept], dtype=float)
-    prog = np.array([sum(e[3] for e in k) for k in kept])
-    return RolloutResult(succ / counts, prog / counts, counts, {k: v / t for k, v in sums.items()}, steps / elapsed)
+    counts, succ, prog = tally.per_object()
+    return RolloutResult(succ / counts, prog, counts, {k: v / t for k, v in sums.items()}, steps / elapsed)
 
 
 def make_policy(kind: str, num_envs: int, num_actions: int, seed: int):

@@ -108,12 +108,9 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
                 if isinstance(ep["object"], torch.Tensor):  # torch mode: read when episodes end
                     ep = {k: ep[k].cpu().numpy() for k in ("ids", "object", "success", "progress_max")}
                 tally.add(ep["ids"], ep["object"], ep["success"], ep["progress_max"])
-        kept = tally.kept()
-        per_object = {n: {"success_rate": sum(e[2] for e in kept[i]) / len(kept[i]), "episodes": len(kept[i]),
-                          "mean_progress_max": float(np.mean([e[3] for e in kept[i]]))}
-                      for i, n in enumerate(names)}
-        counts = np.array([len(k) for k in kept])
-        succ = np.array([sum(e[2] for e in k) for k in kept])
+        counts, succ, progress = tally.per_object()
+        per_object = {n: {"success_rate": succ[i] / counts[i], "episodes": int(counts[i]),
+                          "mean_progress_max": float(progress[i])} for i, n in enumerate(names)}
         result["splits"][sp] = {"success_rate": float(succ.sum() / counts.sum()), "episodes": int(counts.sum()),
                                 "objects": per_object}
         if objs:
@@ -161,6 +158,14 @@ class EpisodeTally:
     def kept(self) -> list[list[tuple[int, int, bool, float]]]:
         """Per object, its counted episodes as (round, env, success, progress_max)."""
         return [sorted(f)[:self.episodes] for f in self.finished]
+
+    def per_object(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per object: counted episodes, successes among them and their mean per-episode max progress."""
+        kept = self.kept()
+        counts = np.array([len(k) for k in kept])
+        successes = np.array([sum(e[2] for e in k) for k in kept])
+        progress = np.array([np.mean([e[3] for e in k]) if k else np.nan for k in kept])
+        return counts, successes, progress
 
 
 def _object_labels(objects, specs) -> list[str]:

@@ -166,16 +166,22 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _key_values(items, flag: str, example: str) -> dict:
+    """Repeated `flag KEY=VALUE` options as {KEY: VALUE} (strings, stripped)."""
+    values = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"{flag} expects KEY=VALUE (e.g. {example}), got {item!r}")
+        key, value = (x.strip() for x in item.split("=", 1))
+        values[key] = value
+    return values
+
+
 def _task_set(args) -> dict:
     """--task-set KEY=VALUE ... as a dict, checked against the task's config fields before anything runs."""
     from .tasks.registry import task_config_with
 
-    values = {}
-    for item in args.task_set or []:
-        if "=" not in item:
-            raise ValueError(f"--task-set expects KEY=VALUE (e.g. spin_clip=2), got {item!r}")
-        key, value = (x.strip() for x in item.split("=", 1))
-        values[key] = value
+    values = _key_values(args.task_set, "--task-set", "spin_clip=2")
     if values:
         task_config_with(args.task or TRAIN_DEFAULTS["task"], values)  # names the task's fields on a typo
     return values
@@ -185,12 +191,7 @@ def _ppo_set(args) -> dict:
     """--ppo-set KEY=VALUE ... as a dict, checked against the PPO preset's fields before anything runs."""
     from .rl.run_config import PRESETS, preset_with
 
-    values = {}
-    for item in args.ppo_set or []:
-        if "=" not in item:
-            raise ValueError(f"--ppo-set expects KEY=VALUE (e.g. desired_kl=0.008), got {item!r}")
-        key, value = (x.strip() for x in item.split("=", 1))
-        values[key] = value
+    values = _key_values(args.ppo_set, "--ppo-set", "desired_kl=0.008")
     if values:
         preset_with(PRESETS[args.preset or TRAIN_DEFAULTS["preset"]], values)
     return values

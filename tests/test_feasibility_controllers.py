@@ -72,11 +72,10 @@ SPECIALISTS = {
     "table_reorient_rubiks_cube": ("table_reorient", "rubiks_cube", 8, 0.75),  # 100 % mean / 80 % sampled (29.0M)
     "table_reorient_potted_meat_can": ("table_reorient", "potted_meat_can", 8, 0.75),  # 75 / 95 % (31.7M)
     "table_reorient_mug": ("table_reorient", "mug", 8, 0.625),  # 90 % mean / 75 % sampled (24.6M); 5 of seed 7's 8
-    "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 85 % mean / 85 % sampled (16.4M)
+    "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 95 % mean / 85 % sampled (18.2M)
     "table_reorient_tuna_can": ("table_reorient", "tuna_can", 8, 0.75),  # 75 % mean / 95 % sampled (12.1M)
 }
-BELOW_TARGET: dict[str, float] = {"table_reorient_round4": 0.7, "table_reorient_orange": 0.75,
-                                   "table_reorient_yogurt_cup": 0.85}
+BELOW_TARGET: dict[str, float] = {"table_reorient_round4": 0.7, "table_reorient_orange": 0.75}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 

@@ -60,23 +60,24 @@ SPECIALISTS = {
     "faucet_kitchen_lever_s1.1": ("faucet", "kitchen_lever_s1.1", 4, 0.75),  # 100 % in its card
     "lever_clamp_hanger_padlock": ("lever", "padlock_s1.1", 8, 0.625),  # 95 % in its card
     "lever_clamp_hanger_s0.9": ("lever", "clamp_hanger_s0.9", 8, 0.625),  # 95 % in its card
-    "table_reorient_round4": ("table_reorient", "apple", 8, 0.625),  # 70 % mean / 65 % sampled in its card
     "lever_clamp_hanger": ("lever", "clamp_hanger", 8, 0.75),  # 95 % in its card
     "lever_padlock_s0.9": ("lever", "padlock_s0.9", 8, 0.625),  # 75 % mean / 95 % sampled; 8 of seed 7's 8
     "inhand_reorient_yogurt_soup": ("inhand_reorient", "yogurt_cup", 8, 0.5),  # 90 % mean / 95 % sampled
     "inhand_reorient_soup_can": ("inhand_reorient", "soup_can", 8, 0.75),  # 80 % mean / 95 % sampled
     "inhand_reorient_rubber_duck": ("inhand_reorient", "rubber_duck", 8, 0.625),  # 90 % mean / 80 % sampled (3.69M)
-    "table_reorient_orange": ("table_reorient", "orange", 8, 0.75),  # 75 % mean / 65 % sampled
+    "table_reorient_orange": ("table_reorient", "orange", 8, 0.75),  # 70 % mean / 70 % sampled (13.3M); 8 of seed 7's 8
     "table_reorient_soup_can": ("table_reorient", "soup_can", 8, 0.75),  # 95 % mean / 70 % sampled
     "inhand_reorient_mug": ("inhand_reorient", "mug", 8, 0.625),  # 80 % mean / 95 % sampled (3.89M); 7 of seed 7's 8
     "inhand_reorient_tuna_can": ("inhand_reorient", "tuna_can", 8, 0.75),  # 85 % mean / 95 % sampled (10.65M)
+    "inhand_reorient_rubiks_cube": ("inhand_reorient", "rubiks_cube", 8, 0.5),  # 80 % mean / 60 % sampled (8.6M); 5 of 8
     "table_reorient_rubiks_cube": ("table_reorient", "rubiks_cube", 8, 0.75),  # 100 % mean / 80 % sampled (29.0M)
     "table_reorient_potted_meat_can": ("table_reorient", "potted_meat_can", 8, 0.75),  # 75 / 95 % (31.7M)
     "table_reorient_mug": ("table_reorient", "mug", 8, 0.625),  # 90 % mean / 75 % sampled (24.6M); 5 of seed 7's 8
     "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 95 % mean / 85 % sampled (18.2M)
     "table_reorient_tuna_can": ("table_reorient", "tuna_can", 8, 0.75),  # 75 % mean / 95 % sampled (12.1M)
+    "table_reorient_apple": ("table_reorient", "apple", 8, 0.75),  # 90 % mean / 95 % sampled (8.19M); 8 of seed 7's 8
 }
-BELOW_TARGET: dict[str, float] = {"table_reorient_round4": 0.7, "table_reorient_orange": 0.75}
+BELOW_TARGET: dict[str, float] = {"table_reorient_orange": 0.7, "inhand_reorient_rubiks_cube": 0.8}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 

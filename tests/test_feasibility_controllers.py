@@ -76,11 +76,11 @@ SPECIALISTS = {
     "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 95 % mean / 85 % sampled (18.2M)
     "table_reorient_tuna_can": ("table_reorient", "tuna_can", 8, 0.75),  # 75 % mean / 95 % sampled (12.1M)
     "table_reorient_apple": ("table_reorient", "apple", 8, 0.75),  # 90 % mean / 95 % sampled (8.19M); 8 of seed 7's 8
-    "inhand_reorient_potted_meat_can": ("inhand_reorient", "potted_meat_can", 8, 0.25),  # 50 / 35 % (6.55M); 2 of 8
-    "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.375),  # 40 / 35 % (2.05M); 3 of seed 7's 8
+    "inhand_reorient_potted_meat_can": ("inhand_reorient", "potted_meat_can", 8, 0.5),  # 35 / 65 % (10.65M); 4 of 8
+    "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.25),  # 45 / 35 % (4.51M); 2 of seed 7's 8
 }
 BELOW_TARGET: dict[str, float] = {"table_reorient_orange": 0.7, "inhand_reorient_rubiks_cube": 0.8,
-                                  "inhand_reorient_potted_meat_can": 0.5, "inhand_reorient_tea_box": 0.4}
+                                  "inhand_reorient_potted_meat_can": 0.65, "inhand_reorient_tea_box": 0.45}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 

@@ -69,18 +69,18 @@ SPECIALISTS = {
     "table_reorient_soup_can": ("table_reorient", "soup_can", 8, 0.75),  # 95 % mean / 70 % sampled
     "inhand_reorient_mug": ("inhand_reorient", "mug", 8, 0.625),  # 80 % mean / 95 % sampled (3.89M); 7 of seed 7's 8
     "inhand_reorient_tuna_can": ("inhand_reorient", "tuna_can", 8, 0.75),  # 85 % mean / 95 % sampled (10.65M)
-    "inhand_reorient_rubiks_cube": ("inhand_reorient", "rubiks_cube", 8, 0.5),  # 80 % mean / 60 % sampled (8.6M); 5 of 8
+    "inhand_reorient_rubiks_cube": ("inhand_reorient", "rubiks_cube", 8, 0.75),  # 80 % mean / 95 % sampled (gamma 0.99); 8 of 8
     "table_reorient_rubiks_cube": ("table_reorient", "rubiks_cube", 8, 0.75),  # 100 % mean / 80 % sampled (29.0M)
     "table_reorient_potted_meat_can": ("table_reorient", "potted_meat_can", 8, 0.75),  # 75 / 95 % (31.7M)
     "table_reorient_mug": ("table_reorient", "mug", 8, 0.625),  # 90 % mean / 75 % sampled (24.6M); 5 of seed 7's 8
     "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 95 % mean / 85 % sampled (18.2M)
     "table_reorient_tuna_can": ("table_reorient", "tuna_can", 8, 0.75),  # 75 % mean / 95 % sampled (12.1M)
     "table_reorient_apple": ("table_reorient", "apple", 8, 0.75),  # 90 % mean / 95 % sampled (8.19M); 8 of seed 7's 8
-    "inhand_reorient_potted_meat_can": ("inhand_reorient", "potted_meat_can", 8, 0.5),  # 35 / 65 % (10.65M); 4 of 8
-    "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.25),  # 45 / 35 % (4.51M); 2 of seed 7's 8
+    "inhand_reorient_potted_meat_can": ("inhand_reorient", "potted_meat_can", 8, 0.625),  # 75 / 70 % (gamma 0.99); 6 of 8
+    "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.5),  # 85 / 75 % (gamma 0.99); 5 of seed 7's 8
 }
-BELOW_TARGET: dict[str, float] = {"table_reorient_orange": 0.7, "inhand_reorient_rubiks_cube": 0.8,
-                                  "inhand_reorient_potted_meat_can": 0.65, "inhand_reorient_tea_box": 0.45}
+BELOW_TARGET: dict[str, float] = {"table_reorient_orange": 0.7, "inhand_reorient_potted_meat_can": 0.75,
+                                  "inhand_reorient_tea_box": 0.85}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 

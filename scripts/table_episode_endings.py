@@ -13,9 +13,7 @@ import numpy as np
 import torch
 
 import vtdexmanip  # noqa: F401  (sets MUJOCO_GL)
-from vtdexmanip.rl.checkpointing import load_policy
-from vtdexmanip.rl.run_config import run_config_from_dir
-from vtdexmanip.rl.train import build_run_env
+from _run_policy import open_run
 from vtdexmanip.sim.quat import tilt_cos
 
 
@@ -27,12 +25,7 @@ def main() -> None:
     ap.add_argument("--num-envs", type=int, default=32)
     ap.add_argument("--seed", type=int, default=5)
     args = ap.parse_args()
-    cfg = run_config_from_dir(args.run)
-    if cfg.task != "table_reorient":
-        raise SystemExit(f"{args.run} is a {cfg.task!r} run; this script reads table_reorient runs")
-    objects = list(cfg.objects) if cfg.objects else None  # a specialist (`vtdex train --object`): its own objects
-    env, vec, _ = build_run_env(cfg, args.num_envs, args.seed, "seen", objects=objects, dr=False)
-    policy = load_policy(args.run, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)
+    env, vec, policy = open_run(args.run, "table_reorient", args.num_envs, args.seed)
     task, n = env.task, env.num_envs
     obs = vec.get_observations()
     min_rot, peak_spin = np.full(n, np.inf), np.zeros(n)

@@ -65,7 +65,7 @@ SPECIALISTS = {
     "inhand_reorient_yogurt_soup": ("inhand_reorient", "yogurt_cup", 8, 0.5),  # 90 % mean / 95 % sampled
     "inhand_reorient_soup_can": ("inhand_reorient", "soup_can", 8, 0.75),  # 80 % mean / 95 % sampled
     "inhand_reorient_rubber_duck": ("inhand_reorient", "rubber_duck", 8, 0.625),  # 90 % mean / 80 % sampled (3.69M)
-    "table_reorient_orange": ("table_reorient", "orange", 8, 0.75),  # 70 % mean / 70 % sampled (13.3M); 8 of seed 7's 8
+    "table_reorient_orange": ("table_reorient", "orange", 8, 0.75),  # 95 % mean / 80 % sampled (gamma 0.99); 8 of seed 7's 8
     "table_reorient_soup_can": ("table_reorient", "soup_can", 8, 0.75),  # 95 % mean / 70 % sampled
     "inhand_reorient_mug": ("inhand_reorient", "mug", 8, 0.625),  # 80 % mean / 95 % sampled (3.89M); 7 of seed 7's 8
     "inhand_reorient_tuna_can": ("inhand_reorient", "tuna_can", 8, 0.75),  # 85 % mean / 95 % sampled (10.65M)
@@ -79,8 +79,7 @@ SPECIALISTS = {
     "inhand_reorient_potted_meat_can": ("inhand_reorient", "potted_meat_can", 8, 0.625),  # 75 / 70 % (gamma 0.99); 6 of 8
     "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.5),  # 85 / 75 % (gamma 0.99); 5 of seed 7's 8
 }
-BELOW_TARGET: dict[str, float] = {"table_reorient_orange": 0.7, "inhand_reorient_potted_meat_can": 0.75,
-                                  "inhand_reorient_tea_box": 0.85}
+BELOW_TARGET: dict[str, float] = {"inhand_reorient_potted_meat_can": 0.75, "inhand_reorient_tea_box": 0.85}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 

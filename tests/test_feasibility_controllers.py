@@ -76,6 +76,7 @@ SPECIALISTS = {
     "table_reorient_yogurt_cup": ("table_reorient", "yogurt_cup", 8, 0.75),  # 95 % mean / 85 % sampled (18.2M)
     "table_reorient_tuna_can": ("table_reorient", "tuna_can", 8, 0.75),  # 75 % mean / 95 % sampled (12.1M)
     "table_reorient_apple": ("table_reorient", "apple", 8, 0.75),  # 90 % mean / 95 % sampled (8.19M); 8 of seed 7's 8
+    "table_reorient_toy_car": ("table_reorient", "toy_car", 8, 0.75),  # 85 % mean / 90 % sampled (gamma 0.99); 8 of 8
     "inhand_reorient_potted_meat_can": ("inhand_reorient", "potted_meat_can", 8, 0.625),  # 75 / 70 % (gamma 0.99); 6 of 8
     "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.5),  # 85 / 75 % (gamma 0.99); 5 of seed 7's 8
 }

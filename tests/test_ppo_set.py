@@ -19,6 +19,7 @@ def test_values_take_the_fields_types_and_the_rest_is_kept():
     assert p.hidden_dims == (512, 256)
     assert p.learning_rate == PRESETS["quick"].learning_rate and p.num_envs == PRESETS["quick"].num_envs
     assert PRESETS["quick"].desired_kl == 0.016  # the preset itself is untouched
+    assert preset_with(PRESETS["quick"], {"entropy_coef": "-0.005"}).entropy_coef == -0.005  # narrows the std
     cfg = RunConfig(task="handover", num_envs=32, ppo_set={"learning_rate": "1e-4"})
     assert cfg.resolved_preset().learning_rate == 1e-4 and cfg.resolved_preset().num_envs == 32
 
@@ -29,7 +30,8 @@ def test_values_take_the_fields_types_and_the_rest_is_kept():
     ({"iterations": "10"}, r"--ppo-set iterations: use --iterations for it"),
     ({"learning_rate": "fast"}, r"learning_rate='fast': expected a finite number >= 0 \(default 0.0003\)"),
     ({"learning_rate": "nan"}, r"expected a finite number"),
-    ({"entropy_coef": "-0.01"}, r"expected a finite number >= 0"),
+    ({"value_loss_coef": "-1"}, r"value_loss_coef='-1': expected a finite number >= 0"),
+    ({"entropy_coef": "inf"}, r"entropy_coef='inf': expected a finite number \(default 0.0\)"),
     ({"num_mini_batches": "0"}, r"num_mini_batches='0': expected a positive integer \(default 4\)"),
     ({"hidden_dims": "256,x"}, r"hidden_dims='256,x': expected positive integers separated by commas"),
 ])

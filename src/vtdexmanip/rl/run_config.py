@@ -63,11 +63,17 @@ PPO_SET_OWN_FLAGS = {"num_envs": "--num-envs", "iterations": "--iterations"}
 """Preset fields with their own `vtdex train` option: --ppo-set refuses them and names the option."""
 
 
+SIGNED_PPO_FIELDS = frozenset({"entropy_coef"})
+"""PPO preset fields that `--ppo-set` accepts below 0 (rsl_rl adds ``entropy_coef * -entropy`` to the loss)."""
+
+
 def preset_with(preset: PPOPreset, overrides: dict) -> PPOPreset:
     """`preset` with `overrides` ({field: value}, values as strings or numbers: `vtdex train --ppo-set`) applied,
     each converted to the type of the field (``"1e-4"`` -> 1e-4 for learning_rate, ``"512,256"`` -> (512, 256)
     for hidden_dims). An unknown field, a field with its own option or a value that does not convert (or is not
-    finite and positive where it must be) is a ValueError naming the fields."""
+    finite and positive where it must be) is a ValueError naming the fields. Only `entropy_coef` may be negative
+    (`SIGNED_PPO_FIELDS`): that rewards a narrower action distribution, i.e. lowers the action std of a
+    fine-tune."""
     import math
 
     fields = {f.name: getattr(preset, f.name) for f in dataclasses.fields(preset)}
@@ -95,11 +101,12 @@ def preset_with(preset: PPOPreset, overrides: dict) -> PPOPreset:
                     raise ValueError
             else:
                 new = float(value)
-                if not math.isfinite(new) or new < 0:
+                if not math.isfinite(new) or (new < 0 and key not in SIGNED_PPO_FIELDS):
                     raise ValueError
         except (TypeError, ValueError):
             kind = ("positive integers separated by commas" if isinstance(default, tuple) else
-                    "a positive integer" if isinstance(default, int) else "a finite number >= 0")
+                    "a positive integer" if isinstance(default, int) else
+                    "a finite number" if key in SIGNED_PPO_FIELDS else "a finite number >= 0")
             raise ValueError(f"--ppo-set {key}={value!r}: expected {kind} (default {default!r})") from None
         values[key] = new
     return dataclasses.replace(preset, **values)

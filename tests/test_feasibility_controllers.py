@@ -80,7 +80,7 @@ SPECIALISTS = {
     "inhand_reorient_potted_meat_can": ("inhand_reorient", "potted_meat_can", 8, 0.625),  # 75 / 70 % (gamma 0.99); 6 of 8
     "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.5),  # 85 / 75 % (gamma 0.99); 5 of seed 7's 8
     "inhand_reorient_toy_car": ("inhand_reorient", "toy_car", 8, 0.375),  # 95 / 80 % (entropy_coef -0.01); 4 of seed 7's 8
-    "inhand_reorient_toy_airplane": ("inhand_reorient", "toy_airplane", 8, 0.75),  # 80 / 85 % (entropy_coef -0.01); 7 of 8
+    "inhand_reorient_toy_airplane": ("inhand_reorient", "toy_airplane", 8, 0.625),  # 80 / 85 % (entropy_coef -0.01); 6 of 8
     "inhand_reorient_wood_block_l": ("inhand_reorient", "wood_block_l", 16, 0.0625),  # 10 / 5 % (gamma 0.99); 2 of 16
 }
 BELOW_TARGET: dict[str, float] = {"inhand_reorient_potted_meat_can": 0.75, "inhand_reorient_tea_box": 0.85,

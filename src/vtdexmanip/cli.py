@@ -487,8 +487,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "is not the benchmark's task); repeatable")
     p.add_argument("--ppo-set", action="append", default=None, metavar="KEY=VALUE",
                    help="change a field of the PPO preset, e.g. desired_kl=0.008, learning_rate=1e-4, "
-                        "num_mini_batches=8 or hidden_dims=512,256,128 (stored in the run; the task is "
-                        "unchanged); repeatable")
+                        "num_mini_batches=8 or hidden_dims=512,256,128; entropy_coef may be negative, to "
+                        "narrow the action std of a fine-tune (stored in the run; the task is unchanged); "
+                        "repeatable")
     p.add_argument("--camera", default="ego", choices=["ego", "arm", "third"])
     p.add_argument("--image-size", type=int, default=None, help="render size (default 224 paper, 112 quick)")
     p.add_argument("--render-workers", type=int, default=0, help="rendering processes (0 = in this process)")

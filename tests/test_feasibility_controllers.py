@@ -80,11 +80,10 @@ SPECIALISTS = {
     "inhand_reorient_potted_meat_can": ("inhand_reorient", "potted_meat_can", 8, 0.625),  # 75 / 85 % (entropy_coef -0.01); 6 of 8
     "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.5),  # 85 / 75 % (gamma 0.99); 5 of seed 7's 8
     "inhand_reorient_toy_car": ("inhand_reorient", "toy_car", 8, 0.375),  # 95 / 80 % (entropy_coef -0.01); 4 of seed 7's 8
-    "inhand_reorient_toy_airplane": ("inhand_reorient", "toy_airplane", 8, 0.625),  # 80 / 85 % (entropy_coef -0.01); 6 of 8
+    "inhand_reorient_toy_airplane": ("inhand_reorient", "toy_airplane", 8, 0.5),  # 90 / 85 % (spin_clip 2); 5 of seed 7's 8
     "inhand_reorient_wood_block_l": ("inhand_reorient", "wood_block_l", 16, 0.0625),  # 10 / 5 % (gamma 0.99); 2 of 16
 }
 BELOW_TARGET: dict[str, float] = {"inhand_reorient_potted_meat_can": 0.85, "inhand_reorient_tea_box": 0.85,
-                                  "inhand_reorient_toy_airplane": 0.85,
                                   "inhand_reorient_wood_block_l": 0.1}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 

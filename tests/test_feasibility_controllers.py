@@ -78,13 +78,12 @@ SPECIALISTS = {
     "table_reorient_apple": ("table_reorient", "apple", 8, 0.75),  # 90 % mean / 95 % sampled (8.19M); 8 of seed 7's 8
     "table_reorient_toy_car": ("table_reorient", "toy_car", 8, 0.75),  # 85 % mean / 90 % sampled (gamma 0.99); 8 of 8
     "inhand_reorient_potted_meat_can": ("inhand_reorient", "potted_meat_can", 8, 0.625),  # 75 / 85 % (entropy_coef -0.01); 6 of 8
-    "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.5),  # 85 / 75 % (gamma 0.99); 5 of seed 7's 8
+    "inhand_reorient_tea_box": ("inhand_reorient", "tea_box", 8, 0.625),  # 85 / 95 % (spin_clip 2); 6 of seed 7's 8
     "inhand_reorient_toy_car": ("inhand_reorient", "toy_car", 8, 0.375),  # 95 / 80 % (entropy_coef -0.01); 4 of seed 7's 8
     "inhand_reorient_toy_airplane": ("inhand_reorient", "toy_airplane", 8, 0.5),  # 90 / 85 % (spin_clip 2); 5 of seed 7's 8
     "inhand_reorient_wood_block_l": ("inhand_reorient", "wood_block_l", 16, 0.0625),  # 10 / 5 % (gamma 0.99); 2 of 16
 }
-BELOW_TARGET: dict[str, float] = {"inhand_reorient_potted_meat_can": 0.85, "inhand_reorient_tea_box": 0.85,
-                                  "inhand_reorient_wood_block_l": 0.1}
+BELOW_TARGET: dict[str, float] = {"inhand_reorient_potted_meat_can": 0.85, "inhand_reorient_wood_block_l": 0.1}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 

@@ -82,8 +82,10 @@ SPECIALISTS = {
     "inhand_reorient_toy_car": ("inhand_reorient", "toy_car", 8, 0.375),  # 95 / 80 % (entropy_coef -0.01); 4 of seed 7's 8
     "inhand_reorient_toy_airplane": ("inhand_reorient", "toy_airplane", 8, 0.5),  # 90 / 85 % (spin_clip 2); 5 of seed 7's 8
     "inhand_reorient_wood_block_l": ("inhand_reorient", "wood_block_l", 16, 0.0625),  # 10 / 5 % (gamma 0.99); 2 of 16
+    "table_reorient_rubber_duck": ("table_reorient", "rubber_duck", 16, 0.4375),  # 55 / 45 % (gamma 0.995, rotation_eps 0.03); 8 of 16
 }
-BELOW_TARGET: dict[str, float] = {"inhand_reorient_potted_meat_can": 0.85, "inhand_reorient_wood_block_l": 0.1}
+BELOW_TARGET: dict[str, float] = {"inhand_reorient_potted_meat_can": 0.85, "inhand_reorient_wood_block_l": 0.1,
+                                  "table_reorient_rubber_duck": 0.55}
 """Specialists published although short of 90 % (their object's best controller): the least card rate."""
 
 

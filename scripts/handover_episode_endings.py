@@ -44,7 +44,7 @@ def main() -> None:
     axis = (goal - start) / np.linalg.norm(goal - start, axis=1, keepdims=True)  # unit vector of the throw
     obs = vec.get_observations()
     best = np.full(n, np.inf)
-    short_at_best = np.zeros(n)
+    short_at_best, side_at_best = np.zeros(n), np.zeros(n)
     step_at_best = np.zeros(n, dtype=int)
     t = np.zeros(n, dtype=int)
     last_short, last_z, last_x = np.zeros(n), np.zeros(n), np.zeros(n)
@@ -59,6 +59,7 @@ def main() -> None:
         short = np.sum((goal - pos) * axis, axis=1)
         closer = d < best
         best[closer], short_at_best[closer], step_at_best[closer] = d[closer], short[closer], t[closer]
+        side_at_best[closer] = np.abs(pos[closer, 0] - goal[closer, 0])
         last_short, last_z, last_x = short, pos[:, 2] - goal[:, 2], np.abs(pos[:, 0] - goal[:, 0])
         t += 1
         obs, *_ = vec.step(actions)
@@ -67,12 +68,12 @@ def main() -> None:
             continue
         for i, ok, length in zip(ep["ids"], ep["success"], ep["length"]):
             if done[i] < quota:
-                ends.append((int(done[i]), int(i), bool(ok), int(length), best[i], short_at_best[i],
+                ends.append((int(done[i]), int(i), bool(ok), int(length), best[i], short_at_best[i], side_at_best[i],
                              step_at_best[i], last_short[i], last_z[i], last_x[i]))
                 done[i] += 1
             best[i], t[i] = np.inf, 0
     ends = sorted(ends)[:args.episodes]
-    ok, length, best_d, short_b, step_b, short_l, z_l, x_l = (np.array(c) for c in list(zip(*ends))[2:])
+    ok, length, best_d, short_b, side_b, step_b, short_l, z_l, x_l = (np.array(c) for c in list(zip(*ends))[2:])
     names = sorted({o.name for o in env.objects})
     print(f"{len(ok)} episodes ({'sampled' if args.stochastic else 'mean'} actions) on {', '.join(names)}: "
           f"success {100 * ok.mean():.1f} %")
@@ -83,7 +84,8 @@ def main() -> None:
         fell = fail & (length < task.config.episode_length)
         print(f"failures {int(fail.sum())}: {int(fell.sum())} fell, {int((fail & ~fell).sum())} ran out of time; "
               f"closest approach median {100 * np.median(best_d[fail]):.1f} cm at step {np.median(step_b[fail]):.0f}, "
-              f"{100 * np.median(short_b[fail]):.1f} cm short of the goal along the throw; "
+              f"{100 * np.median(short_b[fail]):.1f} cm short of the goal along the throw and "
+              f"{100 * np.median(side_b[fail]):.1f} cm to its side; "
               f"{int((fail & (best_d < 0.05)).sum())} came within 5 cm")
         if fell.any():
             print(f"  the fallen, where they ended: a median {100 * np.median(short_l[fell]):.1f} cm short of the goal "

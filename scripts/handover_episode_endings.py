@@ -14,9 +14,7 @@ import numpy as np
 import torch
 
 import vtdexmanip  # noqa: F401  (sets MUJOCO_GL)
-from vtdexmanip.rl.checkpointing import load_policy
-from vtdexmanip.rl.run_config import run_config_from_dir
-from vtdexmanip.rl.train import build_run_env
+from _run_policy import open_run
 from vtdexmanip.sim.objects.handover import UNSEEN_OBJECTS
 
 
@@ -30,14 +28,9 @@ def main() -> None:
     ap.add_argument("--num-envs", type=int, default=20)
     ap.add_argument("--seed", type=int, default=5)
     args = ap.parse_args()
-    cfg = run_config_from_dir(args.run)
-    if cfg.task != "handover":
-        raise SystemExit(f"{args.run} is a {cfg.task!r} run; this script reads handover runs")
-    objects = [args.object] if args.object else (list(cfg.objects) if cfg.objects else None)
     split = "unseen" if args.object in {o.name for o in UNSEEN_OBJECTS} else "seen"
-    env, vec, _ = build_run_env(cfg, args.num_envs, args.seed, split, objects=objects, dr=False)
-    policy = load_policy(args.run, checkpoint=args.checkpoint, obs=vec.get_observations(),
-                         num_actions=env.num_actions, config=cfg)
+    env, vec, policy = open_run(args.run, "handover", args.num_envs, args.seed, args.checkpoint,
+                                objects=[args.object] if args.object else None, split=split)
     task, n = env.task, env.num_envs
     goal = np.asarray(task.goal_pos)
     start = np.asarray(task.start_pos)

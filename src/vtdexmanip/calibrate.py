@@ -440,6 +440,53 @@ def _add_specialist(card, run_dir, cfg, episodes, seed, num_envs, log, stochasti
     return card
 
 
+def add_feasibility_planner(card: dict, run_dir: str, objects=None, episodes: int = 20, seed: int = 777,
+                            config=None, log=print, command: str | None = None) -> dict:
+    """Plan `episodes` episodes per object with the run in `run_dir` as the planner's guide (`planner.py`:
+    policy-guided predictive sampling on the simulator itself, every success replayed open loop) and keep it
+    in ``card["feasibility_planners"]``. `objects`: names of the task's objects (default: the run's own
+    objects for a specialist, else every seen and unseen object)."""
+    from .planner import PlannerConfig, plan_object
+    from .rl.run_config import run_config_from_dir
+    from .tasks.registry import get_task_class
+
+    cfg = run_config_from_dir(run_dir)
+    if cfg.task != card["task"]:
+        raise ValueError(f"--feasibility-run {run_dir} is a {cfg.task!r} run; the card is for {card['task']!r}")
+    reward_only = get_task_class(cfg.task).reward_only_fields
+    changed = sorted(k for k in cfg.task_set if k.split(".", 1)[0] not in reward_only)
+    if changed:
+        raise ValueError(f"--feasibility-run {run_dir} was trained on a changed task (task_set {cfg.task_set}: "
+                         f"{', '.join(changed)} change more than its reward); the planner's env would not be the "
+                         f"task the card measures")
+    task = get_task_class(cfg.task)()
+    split_of = {name: split for split in ("seen", "unseen") for name in task.object_names(split)}
+    names = list(objects or cfg.objects or split_of)
+    foreign = [o for o in names if o not in split_of]
+    if foreign:
+        raise ValueError(f"planner objects {', '.join(foreign)} are not among {cfg.task}'s seen or unseen objects "
+                         f"({', '.join(split_of)})")
+    config = config or PlannerConfig()
+    key = f"{_run_path(run_dir)}|planner"
+    entry = card.setdefault("feasibility_planners", {}).get(key) or {}
+    entry.update({"run": _run_path(run_dir), "method": cfg.method, "episodes_per_object": episodes, "seed": seed,
+                  "target": FEASIBILITY_TARGET, "samples": config.samples, "horizon": config.horizon,
+                  "commit": config.commit, "backtracks": config.backtracks, "noise": config.noise})
+    if cfg.task_set:
+        entry["trained_reward_set"] = dict(cfg.task_set)
+    if command:
+        entry["command"] = command
+    objs = entry.setdefault("objects", {})
+    for name in names:
+        objs[name] = plan_object(run_dir, name, split_of[name], episodes=episodes, seed=seed, config=config,
+                                 log=lambda *a, **k: None)
+        log(f"{card['task']} planner guided by {entry['run']} on {name}: {100 * objs[name]['success_rate']:.0f}% of "
+            f"{episodes} ({objs[name]['wall_s']:.0f} s)")
+    card["feasibility_planners"][key] = entry
+    update_best_per_object(card)
+    return card
+
+
 def update_best_per_object(card: dict) -> dict:
     """``card["feasibility_best"]``: per split and object, the best success of any closed-loop controller in
     the card (the generalist's mean and sampled rows, and every specialist trained on that object), which
@@ -458,6 +505,9 @@ def update_best_per_object(card: dict) -> dict:
     for e in card.get("feasibility_specialists", {}).values():
         for name, o in e["objects"].items():
             offer(o["split"], name, o["success_rate"], o["episodes"], f"specialist {e['run']} ({e['actions']})")
+    for e in card.get("feasibility_planners", {}).values():
+        for name, o in e["objects"].items():
+            offer(o["split"], name, o["success_rate"], o["episodes"], f"planner guided by {e['run']}")
     if not any(best.values()):
         card.pop("feasibility_best", None)
         return card
@@ -513,6 +563,12 @@ def card_markdown(card: dict, command: str) -> str:
         lines.append(f"| feasibility specialist (PPO `{e['method']}`{reward} on its objects only{start}; "
                      f"{e['env_steps'] / 1e6:.2f}M env steps, {e['actions']} actions, {e['episodes_per_object']} ep. per "
                      f"object, reset seed {e['seed']}) | {names} | | | | |")
+    for e in card.get("feasibility_planners", {}).values():
+        names = ", ".join(f"{n} {100 * o['success_rate']:.0f}%" for n, o in e["objects"].items())
+        lines.append(f"| feasibility planner (predictive sampling on the simulator, guided by `{e['run']}`: "
+                     f"{e['samples']} rollouts of {e['horizon']} steps, {e['commit']} kept per round, up to "
+                     f"{e['backtracks']} backtracks; {e['episodes_per_object']} ep. per object, reset seeds "
+                     f"{e['seed']}+, each success replayed open loop) | {names} | | | | |")
     lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",
               "| term | seen | unseen |", "|---|---|---|"]
     rs = card["reward_terms_random"]
@@ -557,11 +613,12 @@ def card_markdown(card: dict, command: str) -> str:
                 lines.append(f"| {split} | {name} | {100 * p['success_rate']:.0f}% ({p['episodes']} ep.) | "
                              f"{p['mean_progress_max']:.2f} | {ok} |")
     fb = card.get("feasibility_best")
-    if fb and card.get("feasibility_specialists"):
+    if fb and (card.get("feasibility_specialists") or card.get("feasibility_planners")):
         at = sum(fb[s]["objects_at_target"] for s in ("seen", "unseen"))
         total = sum(fb[s]["objects_total"] for s in ("seen", "unseen"))
-        lines += ["", f"Best closed-loop controller per object (the generalist above or a specialist trained on "
-                      f"that object, `vtdex train --object NAME [--init-from RUN]`): **{at} of {total} objects** "
+        lines += ["", f"Best closed-loop controller per object (the generalist above, a specialist trained on "
+                      f"that object, `vtdex train --object NAME [--init-from RUN]`, or the planner guided by one, "
+                      f"`vtdex calibrate --feasibility-planner`): **{at} of {total} objects** "
                       f">= {100 * FEASIBILITY_TARGET:.0f}%.", "",
                   "| split | object | success | controller | target met |", "|---|---|---|---|---|"]
         for split in ("seen", "unseen"):

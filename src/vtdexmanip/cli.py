@@ -295,11 +295,15 @@ def cmd_view(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from .calibrate import add_feasibility_policy, calibrate, card_markdown, write_card
+    from .calibrate import add_feasibility_planner, add_feasibility_policy, calibrate, card_markdown, write_card
 
     quiet = args.json
     command = "vtdex calibrate " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [f"--task {args.task}"])
     existing = None
+    if args.feasibility_planner and not args.feasibility_run:
+        print("vtdex calibrate: --feasibility-planner plans with a trained run as its guide; give --feasibility-run "
+              "RUN_DIR", file=sys.stderr)
+        return 2
     if args.feasibility_run:  # before any rollout: the run must be one of this task
         from .rl.run_config import run_config_from_dir
 
@@ -345,7 +349,16 @@ def cmd_calibrate(args) -> int:
                              log=(lambda *a, **k: None) if quiet else print)
         if args.motion != "periodic" and (args.feasibility or args.feasibility_only):
             card["feasibility_searches"][args.motion]["command"] = "vtdex calibrate " + " ".join(sys.argv[2:])
-        if args.feasibility_run:
+        if args.feasibility_run and args.feasibility_planner:
+            from .planner import PlannerConfig
+
+            add_feasibility_planner(card, args.feasibility_run, objects=objects, episodes=args.feasibility_episodes,
+                                    seed=args.feasibility_seed, log=(lambda *a, **k: None) if quiet else print,
+                                    config=PlannerConfig(args.planner_samples, args.planner_horizon,
+                                                         args.planner_commit, args.planner_backtracks,
+                                                         args.planner_noise),
+                                    command="vtdex calibrate " + " ".join(sys.argv[2:]))
+        elif args.feasibility_run:
             add_feasibility_policy(card, args.feasibility_run, episodes=args.feasibility_episodes,
                                    stochastic=args.feasibility_stochastic, seed=args.feasibility_seed,
                                    log=(lambda *a, **k: None) if quiet else print,
@@ -551,6 +564,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "checkpoint was chosen on those, so that the card's rates are measured on fresh resets)")
     p.add_argument("--feasibility-stochastic", action="store_true",
                    help="--feasibility-run samples actions from the policy's Gaussian (default: the mean action)")
+    p.add_argument("--feasibility-planner", action="store_true",
+                   help="plan with --feasibility-run as the guide instead of evaluating it: predictive sampling on "
+                        "the simulator itself (vtdexmanip/planner.py), --feasibility-episodes per object of "
+                        "--objects (default: the run's own objects, else all), each success replayed open loop")
+    p.add_argument("--planner-samples", type=int, default=32, help="rollouts per planning round")
+    p.add_argument("--planner-horizon", type=int, default=24, help="steps each rollout looks ahead")
+    p.add_argument("--planner-commit", type=int, default=8, help="steps of the best rollout kept per round")
+    p.add_argument("--planner-backtracks", type=int, default=64,
+                   help="rounds per episode in which every rollout failed and the last kept steps were undone")
+    p.add_argument("--planner-noise", type=float, default=1.0,
+                   help="scale of the rollouts' deviation from the policy's mean action (1: its own Gaussian)")
     p.add_argument("--feasibility-only", action="store_true",
                    help="only run the feasibility search and merge it into the existing card in --out")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")

@@ -10,9 +10,11 @@ by policy-guided predictive sampling (model-predictive control with the simulato
   rollout's steps is the episode. Otherwise the rollout with the largest return over the horizon among
   those that did not fail (fall, slide, tip, run out of time) is kept for its first `commit` steps, its
   state after them becomes every env's new root, and the search goes on.
-* When every rollout of a round fails, the search backs up: the last kept segment is undone and its round
-  drawn again (at most `backtracks` times per episode). An episode fails when the search has no kept segment
-  left to undo or no backtracks left, or when its step count reaches the task's limit.
+* When every rollout of a round fails, the search backs up: kept segments are undone and the round drawn
+  again from the earlier root, one segment the first time, twice as many each time the search fails again
+  before it gets further than it got before (at most `backtracks` times per episode). An episode fails when
+  the search has no kept segment left to undo or no backtracks left, or when its step count reaches the
+  task's limit.
 
 The committed actions are a plain open-loop action sequence from the episode's start state: `replay`
 steps a fresh copy of the start through them and must reach the same success (MuJoCo is deterministic
@@ -116,7 +118,7 @@ class Planner:
         start = broadcast_state(env.get_state(), 0, n)
         committed: list[np.ndarray] = []
         roots: list[tuple[dict[str, Any], int]] = [(start, 0)]  # (a batch state, the row that is the root)
-        rounds = sim_steps = backtracks = 0
+        rounds = sim_steps = backtracks = streak = frontier = 0
         limit = int(env.episode_length)
 
         def done(success: bool) -> PlannedEpisode:
@@ -172,11 +174,15 @@ class Planner:
                     committed.extend(taken[:h + 1, best])
                     return done(False)
                 backtracks += 1
-                roots.pop()
-                del committed[len(committed) - cfg.commit:]
+                streak += 1
+                undo = min(2 ** (streak - 1), len(roots) - 1)
+                del roots[len(roots) - undo:]
+                del committed[len(committed) - undo * cfg.commit:]
                 continue
             k = int(np.argmax(np.where(alive, score, NEVER)))
             committed.extend(taken[:cfg.commit, k])
+            if len(committed) > frontier:  # further than before: the next dead end backs up one segment again
+                frontier, streak = len(committed), 0
             if len(committed) >= limit:
                 return done(False)
             roots.append((snapshot, k))

@@ -1,0 +1,85 @@
+"""The feasibility planner (vtdexmanip/planner.py): its episodes are real trajectories of the simulator
+(replayed open loop they succeed again, and a changed action sequence does not), it beats the policy that
+guides it on an object that policy often drops, and bad settings are refused by name."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from vtdexmanip.planner import Planner, PlannerConfig, broadcast_state, plan_object, replay
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HANDOVER = os.path.join(ROOT, "docs", "results", "feasibility", "handover")
+
+
+def _planner(samples=8, objects=("wood_block",)):
+    from vtdexmanip.rl.checkpointing import load_policy
+    from vtdexmanip.rl.run_config import run_config_from_dir
+    from vtdexmanip.rl.train import build_run_env
+
+    cfg = run_config_from_dir(HANDOVER)
+    env, vec, _ = build_run_env(cfg, samples, 0, "seen", objects=list(objects), dr=False)
+    policy = load_policy(HANDOVER, obs=vec.get_observations(), num_actions=env.num_actions, config=cfg)
+    return env, vec, policy
+
+
+def test_broadcast_state_copies_one_row_everywhere():
+    state = {"sim": {"qpos": np.arange(12.0).reshape(4, 3)}, "progress": np.array([1, 2, 3, 4]),
+             "rng": {"state": 1}, "unstable_resets": 0}
+    out = broadcast_state(state, 2, 4)
+    assert (out["sim"]["qpos"] == [6.0, 7.0, 8.0]).all()
+    assert (out["progress"] == 3).all()
+    assert out["rng"] == {"state": 1} and out["unstable_resets"] == 0
+    assert (state["progress"] == [1, 2, 3, 4]).all()  # the input is not changed
+
+
+def test_planned_episodes_replay_open_loop_and_a_changed_sequence_does_not():
+    env, vec, policy = _planner()
+    try:
+        planner = Planner(env, vec, policy, PlannerConfig(samples=8, horizon=16, commit=6))
+        episodes = [planner.episode(seed) for seed in (1, 2, 3)]
+        assert any(ep.success for ep in episodes)
+        for ep in episodes:
+            assert ep.actions.shape == (ep.length, env.num_actions)
+            assert ep.sim_steps >= ep.length
+            if ep.success:
+                ok, at = replay(env, ep)
+                assert ok and at == ep.length - 1  # the same step as in the search
+                still = type(ep)(**{**ep.__dict__, "actions": np.zeros_like(ep.actions)})
+                assert replay(env, still) == (False, -1)  # open hands do not catch it
+    finally:
+        env.close()
+
+
+def test_planner_beats_its_guide_on_the_wood_block():
+    # the published hand-over controller alone catches the wood block in about 40 % of its episodes
+    # (docs/calibration/README.md, twenty-fourth session); guided search must do better on the same starts
+    r = plan_object(HANDOVER, "wood_block", "seen", episodes=4, seed=777,
+                    config=PlannerConfig(samples=16, horizon=16, commit=8), log=lambda *a: None)
+    assert r["episodes"] == 4 and r["replayed"]
+    assert r["success_rate"] >= 0.75, r
+
+
+def test_bad_settings_are_refused_by_name():
+    with pytest.raises(ValueError, match="commit=9 must lie in"):
+        PlannerConfig(horizon=8, commit=9)
+    with pytest.raises(ValueError, match="at least 2 rollouts"):
+        PlannerConfig(samples=1)
+    env, vec, policy = _planner(samples=4, objects=("wood_block", "apple"))
+    try:
+        with pytest.raises(ValueError, match="one object in every env"):
+            Planner(env, vec, policy, PlannerConfig(samples=4))
+        with pytest.raises(ValueError, match="PlannerConfig.samples is 8"):
+            Planner(env, vec, policy, PlannerConfig(samples=8))
+    finally:
+        env.close()
+
+
+def test_cli_planner_needs_a_guide_run():
+    out = subprocess.run([sys.executable, "-m", "vtdexmanip.cli", "calibrate", "--task", "handover",
+                          "--feasibility-planner"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert "--feasibility-planner plans with a trained run as its guide; give --feasibility-run" in out.stderr

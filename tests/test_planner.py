@@ -83,3 +83,40 @@ def test_cli_planner_needs_a_guide_run():
                           "--feasibility-planner"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "--feasibility-planner plans with a trained run as its guide; give --feasibility-run" in out.stderr
+
+
+def test_card_takes_the_planner_where_it_beats_the_policies_and_says_so(tmp_path):
+    from vtdexmanip.calibrate import add_feasibility_planner, card_markdown
+
+    card = {"task": "handover", "feasibility_policies": {"mean": {
+        "seen": {"objects": {"wood_block": {"success_rate": 0.4, "episodes": 4},
+                             "apple": {"success_rate": 1.0, "episodes": 4}}},
+        "unseen": {"objects": {"lemon": {"success_rate": 0.5, "episodes": 4}}}}}}
+    add_feasibility_planner(card, HANDOVER, objects=["wood_block"], episodes=2, seed=777,
+                            config=PlannerConfig(samples=16, horizon=16, commit=8), log=lambda *a: None)
+    (entry,) = card["feasibility_planners"].values()
+    got = entry["objects"]["wood_block"]
+    assert got["episodes"] == 2 and got["split"] == "seen" and got["replayed"]
+    best = card["feasibility_best"]["seen"]["objects"]
+    assert best["apple"]["controller"] == "generalist (mean)"  # the planner did not plan the apple
+    assert got["success_rate"] > 0.4, got  # the guide alone: about 40 %
+    assert best["wood_block"]["controller"] == f"planner guided by {entry['run']}"
+    card.update({"episodes_per_split": 4, "seed": 0, "smooth_ema": 0.25, "env_steps_per_s": {},
+                 "policies": {}, "reward_terms_random": {"seen": {}, "unseen": {}}})
+    card["policies"] = {"random": {"seen": {"objects": {}}, "unseen": {"objects": {}}},
+                        "smoothed_random": {"seen": {"objects": {}}, "unseen": {"objects": {}}}}
+    card["env_steps_per_s"] = {"random": {"seen": 1.0}, "smoothed_random": {"seen": 1.0}}
+    for k in ("random", "smoothed_random"):
+        for s in ("seen", "unseen"):
+            card["policies"][k][s].update({"success_rate": 0.0, "mean_progress_max": 0.0})
+    md = card_markdown(card, "vtdex calibrate --task handover")
+    assert "feasibility planner (predictive sampling on the simulator" in md and "each success replayed" in md
+
+
+def test_planner_objects_must_be_the_tasks():
+    from vtdexmanip.calibrate import add_feasibility_planner
+
+    with pytest.raises(ValueError, match="planner objects teapot are not among handover's"):
+        add_feasibility_planner({"task": "handover"}, HANDOVER, objects=["teapot"], episodes=1)
+    with pytest.raises(ValueError, match="is a 'handover' run; the card is for 'lever'"):
+        add_feasibility_planner({"task": "lever"}, HANDOVER, episodes=1)

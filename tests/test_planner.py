@@ -122,11 +122,13 @@ def test_planner_objects_must_be_the_tasks():
         add_feasibility_planner({"task": "lever"}, HANDOVER, episodes=1)
 
 
-@pytest.mark.parametrize("task,guide,obj,split,noise", [
-    ("table_reorient", "table_reorient_round4", "tennis_ball", "seen", 2.0),  # its guide alone: 0-10 %
-    ("inhand_reorient", "inhand_reorient_wood_block_l", "wood_block_l", "seen", 1.0),  # alone: 10 %
+@pytest.mark.parametrize("guide,obj,split,noise", [
+    ("specialists/table_reorient_round4", "tennis_ball", "seen", 2.0),  # its guide alone: 0-10 %
+    ("specialists/table_reorient_round4", "lemon", "unseen", 2.0),  # alone: 5-10 %
+    ("specialists/inhand_reorient_wood_block_l", "wood_block_l", "seen", 1.0),  # alone: 10 %
+    ("handover", "rubber_duck", "unseen", 1.0),  # alone: 62.5 % (mean action)
 ])
-def test_planner_solves_what_its_guide_rarely_does(task, guide, obj, split, noise):
-    run = os.path.join(ROOT, "docs", "results", "feasibility", "specialists", guide)
+def test_planner_solves_what_its_guide_rarely_does(guide, obj, split, noise):
+    run = os.path.join(ROOT, "docs", "results", "feasibility", guide)
     r = plan_object(run, obj, split, episodes=1, seed=777, config=PlannerConfig(noise=noise), log=lambda *a: None)
     assert r["success_rate"] == 1.0 and r["replayed"], r

@@ -221,8 +221,9 @@ def plan_object(run_dir: str, obj: str, split: str, episodes: int = 20, seed: in
 
     cfg = run_config_from_dir(run_dir)
     config = config or PlannerConfig()
-    if cfg.array_backend != "numpy":
-        cfg = dataclasses.replace(cfg, array_backend="numpy")
+    # the planner copies whole simulator states between envs: MuJoCo on the CPU, numpy arrays (a run trained
+    # with MuJoCo Warp plans here too; its physics are the same model)
+    cfg = dataclasses.replace(cfg, backend="cpu", device="cpu", array_backend="numpy")
     prepare_torch(cfg)
     env, vec, _ = build_run_env(cfg, config.samples, seed, split, objects=[obj], dr=False)
     try:

@@ -567,8 +567,10 @@ def card_markdown(card: dict, command: str) -> str:
         names = ", ".join(f"{n} {100 * o['success_rate']:.0f}%" for n, o in e["objects"].items())
         lines.append(f"| feasibility planner (predictive sampling on the simulator, guided by `{e['run']}`: "
                      f"{e['samples']} rollouts of {e['horizon']} steps, {e['commit']} kept per round, up to "
-                     f"{e['backtracks']} backtracks; {e['episodes_per_object']} ep. per object, reset seeds "
-                     f"{e['seed']}+, each success replayed open loop) | {names} | | | | |")
+                     f"{e['backtracks']} backtracks"
+                     + (f", sampling noise x{e['noise']:g}" if e.get("noise", 1.0) != 1.0 else "")
+                     + f"; {e['episodes_per_object']} ep. per object, reset seeds {e['seed']}-"
+                     f"{e['seed'] + e['episodes_per_object'] - 1}, each success replayed open loop) | {names} | | | | |")
     lines += ["", "Mean per-step value of each reward term under the random policy (weights applied):", "",
               "| term | seen | unseen |", "|---|---|---|"]
     rs = card["reward_terms_random"]

@@ -346,17 +346,9 @@ def _run_path(run_dir: str) -> str:
     return path if rel == os.pardir or rel.startswith(os.pardir + os.sep) else rel
 
 
-def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: int = 12345,
-                           num_envs: int | None = None, log=print, stochastic: bool = False,
-                           command: str | None = None) -> dict:
-    """Evaluate the run in `run_dir` per object on both splits (mean action, or with `stochastic` actions
-    sampled from its Gaussian; fresh noisy resets) and store it in ``card["feasibility_policy"]`` with
-    how many objects reach FEASIBILITY_TARGET. The mean and the sampled controller each go into the card
-    (``feasibility_policy`` is the better of the two by objects at target, then by success). A run trained
-    on a few of the task's objects (`vtdex train --object`) is a specialist: it is evaluated on those alone
-    and kept in ``card["feasibility_specialists"]``. ``card["feasibility_best"]`` takes, per object, the best
-    of all of them. `command` is stored with the entry."""
-    from .rl.evaluate import evaluate
+def _controller_config(card: dict, run_dir: str):
+    """The run config of a feasibility controller or planner guide in `run_dir`, refused unless it is a run of
+    the card's task trained at most with reward-only changes (it must solve the task as the card measures it)."""
     from .rl.run_config import run_config_from_dir
     from .tasks.registry import get_task_class
 
@@ -369,6 +361,22 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
         raise ValueError(f"--feasibility-run {run_dir} was trained on a changed task (task_set {cfg.task_set}: "
                          f"{', '.join(changed)} change more than its reward); a feasibility controller must solve "
                          f"the task as the card measures it (fields that may differ: {', '.join(reward_only)})")
+    return cfg
+
+
+def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: int = 12345,
+                           num_envs: int | None = None, log=print, stochastic: bool = False,
+                           command: str | None = None) -> dict:
+    """Evaluate the run in `run_dir` per object on both splits (mean action, or with `stochastic` actions
+    sampled from its Gaussian; fresh noisy resets) and store it in ``card["feasibility_policy"]`` with
+    how many objects reach FEASIBILITY_TARGET. The mean and the sampled controller each go into the card
+    (``feasibility_policy`` is the better of the two by objects at target, then by success). A run trained
+    on a few of the task's objects (`vtdex train --object`) is a specialist: it is evaluated on those alone
+    and kept in ``card["feasibility_specialists"]``. ``card["feasibility_best"]`` takes, per object, the best
+    of all of them. `command` is stored with the entry."""
+    from .rl.evaluate import evaluate
+
+    cfg = _controller_config(card, run_dir)
     if cfg.objects:  # a specialist: trained (often fine-tuned, `vtdex train --init-from`) on a few objects
         return _add_specialist(card, run_dir, cfg, episodes, seed, num_envs, log, stochastic, command)
     res = evaluate(run_dir, "both", episodes=episodes, num_envs=num_envs, seed=seed, stochastic=stochastic)
@@ -447,18 +455,9 @@ def add_feasibility_planner(card: dict, run_dir: str, objects=None, episodes: in
     in ``card["feasibility_planners"]``. `objects`: names of the task's objects (default: the run's own
     objects for a specialist, else every seen and unseen object)."""
     from .planner import PlannerConfig, plan_object
-    from .rl.run_config import run_config_from_dir
     from .tasks.registry import get_task_class
 
-    cfg = run_config_from_dir(run_dir)
-    if cfg.task != card["task"]:
-        raise ValueError(f"--feasibility-run {run_dir} is a {cfg.task!r} run; the card is for {card['task']!r}")
-    reward_only = get_task_class(cfg.task).reward_only_fields
-    changed = sorted(k for k in cfg.task_set if k.split(".", 1)[0] not in reward_only)
-    if changed:
-        raise ValueError(f"--feasibility-run {run_dir} was trained on a changed task (task_set {cfg.task_set}: "
-                         f"{', '.join(changed)} change more than its reward); the planner's env would not be the "
-                         f"task the card measures")
+    cfg = _controller_config(card, run_dir)
     task = get_task_class(cfg.task)()
     split_of = {name: split for split in ("seen", "unseen") for name in task.object_names(split)}
     names = list(objects or cfg.objects or split_of)

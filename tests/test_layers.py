@@ -11,7 +11,7 @@ Layers, lowest first, and what each may import besides itself:
     data      vtdexmanip.data.*     (synth drives the tasks)                 tasks, sim, core
     rl        vtdexmanip.rl.*                                                models, tasks, sim, core
     pretrain  vtdexmanip.pretrain.*                                          data, models, core
-    app       cli, view, calibrate, curves                                   everything
+    app       cli, view, calibrate, planner, curves                                 everything
 
 Inside models/ the modules are layered too, lowest first: methods (the catalogue), checkpoints (weight
 store and readers), mae_blocks, mae, mae_io (vt_mae re-exports the three), vision_backbones, vision (its
@@ -43,7 +43,7 @@ ALLOWED = {
 }
 TOP_LEVEL = {
     "": "core", "constants": "core", "tactile": "core", "xp": "core", "atomic": "core", "safe_load": "core",
-    "envs": "tasks", "cli": "app", "view": "app", "calibrate": "app", "curves": "app",
+    "envs": "tasks", "cli": "app", "view": "app", "calibrate": "app", "planner": "app", "curves": "app",
     "bench": "app",
 }
 SUBPACKAGES = {"sim", "tasks", "models", "data", "rl", "pretrain"}

@@ -97,7 +97,8 @@ def test_card_takes_the_planner_where_it_beats_the_policies_and_says_so(tmp_path
     (entry,) = card["feasibility_planners"].values()
     got = entry["objects"]["wood_block"]
     assert got["episodes"] == 2 and got["split"] == "seen" and got["replayed"]
-    best = card["feasibility_best"]["seen"]["objects"]
+    assert card["feasibility_best"]["seen"]["objects"]["wood_block"]["controller"] == "generalist (mean)"  # policies
+    best = card["feasibility_best_planned"]["seen"]["objects"]
     assert best["apple"]["controller"] == "generalist (mean)"  # the planner did not plan the apple
     assert got["success_rate"] > 0.4, got  # the guide alone: about 40 %
     assert best["wood_block"]["controller"] == f"planner guided by {entry['run']}"
@@ -111,6 +112,7 @@ def test_card_takes_the_planner_where_it_beats_the_policies_and_says_so(tmp_path
             card["policies"][k][s].update({"success_rate": 0.0, "mean_progress_max": 0.0})
     md = card_markdown(card, "vtdex calibrate --task handover")
     assert "feasibility planner (predictive sampling on the simulator" in md and "each success replayed" in md
+    assert "Best controller per object counting the feasibility planner" in md and "**2 of 3 objects**" in md
 
 
 def test_planner_objects_must_be_the_tasks():

@@ -487,34 +487,42 @@ def add_feasibility_planner(card: dict, run_dir: str, objects=None, episodes: in
 
 
 def update_best_per_object(card: dict) -> dict:
-    """``card["feasibility_best"]``: per split and object, the best success of any closed-loop controller in
-    the card (the generalist's mean and sampled rows, and every specialist trained on that object), which
-    controller it is, and how many objects reach FEASIBILITY_TARGET that way."""
-    best: dict = {"seen": {}, "unseen": {}}
+    """``card["feasibility_best"]``: per split and object, the best success of any closed-loop policy in the
+    card (the generalist's mean and sampled rows, and every specialist trained on that object), which policy it
+    is, and how many objects reach FEASIBILITY_TARGET that way. When the card has planner rows
+    (`add_feasibility_planner`), ``card["feasibility_best_planned"]`` does the same over the policies and the
+    planners together (the planner searches on the simulator: it is kept apart from what a policy does)."""
+    def summary(best):
+        return {split: {"objects": objs, "objects_total": len(objs),
+                        "objects_at_target": int(sum(o["success_rate"] >= FEASIBILITY_TARGET for o in objs.values()))}
+                for split, objs in best.items()}
 
-    def offer(split, name, rate, episodes, label):
+    def offer(best, split, name, rate, episodes, label):
         old = best[split].get(name)
         if old is None or rate > old["success_rate"]:
             best[split][name] = {"success_rate": float(rate), "episodes": int(episodes), "controller": label}
 
+    best: dict = {"seen": {}, "unseen": {}}
     for kind, e in card.get("feasibility_policies", {}).items():
         for split in ("seen", "unseen"):
             for name, o in e[split]["objects"].items():
-                offer(split, name, o["success_rate"], o["episodes"], f"generalist ({kind})")
+                offer(best, split, name, o["success_rate"], o["episodes"], f"generalist ({kind})")
     for e in card.get("feasibility_specialists", {}).values():
         for name, o in e["objects"].items():
-            offer(o["split"], name, o["success_rate"], o["episodes"], f"specialist {e['run']} ({e['actions']})")
-    for e in card.get("feasibility_planners", {}).values():
-        for name, o in e["objects"].items():
-            offer(o["split"], name, o["success_rate"], o["episodes"], f"planner guided by {e['run']}")
-    if not any(best.values()):
+            offer(best, o["split"], name, o["success_rate"], o["episodes"], f"specialist {e['run']} ({e['actions']})")
+    if any(best.values()):
+        card["feasibility_best"] = summary(best)
+    else:
         card.pop("feasibility_best", None)
+    planners = card.get("feasibility_planners", {})
+    if not planners:
+        card.pop("feasibility_best_planned", None)
         return card
-    summary = {}
-    for split, objs in best.items():
-        summary[split] = {"objects": objs, "objects_total": len(objs),
-                          "objects_at_target": int(sum(o["success_rate"] >= FEASIBILITY_TARGET for o in objs.values()))}
-    card["feasibility_best"] = summary
+    planned = {split: dict(objs) for split, objs in best.items()}
+    for e in planners.values():
+        for name, o in e["objects"].items():
+            offer(planned, o["split"], name, o["success_rate"], o["episodes"], f"planner guided by {e['run']}")
+    card["feasibility_best_planned"] = summary(planned)
     return card
 
 
@@ -614,16 +622,28 @@ def card_markdown(card: dict, command: str) -> str:
                 lines.append(f"| {split} | {name} | {100 * p['success_rate']:.0f}% ({p['episodes']} ep.) | "
                              f"{p['mean_progress_max']:.2f} | {ok} |")
     fb = card.get("feasibility_best")
-    if fb and (card.get("feasibility_specialists") or card.get("feasibility_planners")):
+    if fb and card.get("feasibility_specialists"):
         at = sum(fb[s]["objects_at_target"] for s in ("seen", "unseen"))
         total = sum(fb[s]["objects_total"] for s in ("seen", "unseen"))
-        lines += ["", f"Best closed-loop controller per object (the generalist above, a specialist trained on "
-                      f"that object, `vtdex train --object NAME [--init-from RUN]`, or the planner guided by one, "
-                      f"`vtdex calibrate --feasibility-planner`): **{at} of {total} objects** "
+        lines += ["", f"Best closed-loop controller per object (the generalist above or a specialist trained on "
+                      f"that object, `vtdex train --object NAME [--init-from RUN]`): **{at} of {total} objects** "
                       f">= {100 * FEASIBILITY_TARGET:.0f}%.", "",
                   "| split | object | success | controller | target met |", "|---|---|---|---|---|"]
         for split in ("seen", "unseen"):
             for name, o in fb[split]["objects"].items():
+                ok = "yes" if o["success_rate"] >= FEASIBILITY_TARGET else "no"
+                lines.append(f"| {split} | {name} | {100 * o['success_rate']:.0f}% ({o['episodes']} ep.) | "
+                             f"{o['controller']} | {ok} |")
+    fbp = card.get("feasibility_best_planned")
+    if fbp:
+        at = sum(fbp[s]["objects_at_target"] for s in ("seen", "unseen"))
+        total = sum(fbp[s]["objects_total"] for s in ("seen", "unseen"))
+        lines += ["", f"Best controller per object counting the feasibility planner (a search on the simulator "
+                      f"guided by a policy, `vtdex calibrate --feasibility-planner`; each planned episode replayed "
+                      f"open loop): **{at} of {total} objects** >= {100 * FEASIBILITY_TARGET:.0f}%.", "",
+                  "| split | object | success | controller | target met |", "|---|---|---|---|---|"]
+        for split in ("seen", "unseen"):
+            for name, o in fbp[split]["objects"].items():
                 ok = "yes" if o["success_rate"] >= FEASIBILITY_TARGET else "no"
                 lines.append(f"| {split} | {name} | {100 * o['success_rate']:.0f}% ({o['episodes']} ep.) | "
                              f"{o['controller']} | {ok} |")

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from vtdexmanip.planner import Planner, PlannerConfig, broadcast_state, plan_object, replay
+from vtdexmanip.planner import PlanReplayError, Planner, PlannerConfig, broadcast_state, plan_object, replay
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HANDOVER = os.path.join(ROOT, "docs", "results", "feasibility", "handover")
@@ -134,3 +134,12 @@ def test_planner_solves_what_its_guide_rarely_does(guide, obj, split, noise):
     run = os.path.join(ROOT, "docs", "results", "feasibility", guide)
     r = plan_object(run, obj, split, episodes=1, seed=777, config=PlannerConfig(noise=noise), log=lambda *a: None)
     assert r["success_rate"] == 1.0 and r["replayed"], r
+
+
+def test_a_success_that_does_not_replay_is_an_error_not_a_count(monkeypatch):
+    import vtdexmanip.planner as planner
+
+    monkeypatch.setattr(planner, "replay", lambda env, ep: (False, -1))
+    with pytest.raises(PlanReplayError, match="succeeded in the search but not when its actions were replayed"):
+        plan_object(HANDOVER, "apple", "seen", episodes=1, seed=777, config=PlannerConfig(samples=8, horizon=16),
+                    log=lambda *a: None)

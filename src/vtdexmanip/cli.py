@@ -296,6 +296,7 @@ def cmd_view(args) -> int:
 
 def cmd_calibrate(args) -> int:
     from .calibrate import add_feasibility_planner, add_feasibility_policy, calibrate, card_markdown, write_card
+    from .planner import PlanReplayError
 
     quiet = args.json
     command = "vtdex calibrate " + " ".join(sys.argv[2:] if len(sys.argv) > 2 else [f"--task {args.task}"])
@@ -366,6 +367,9 @@ def cmd_calibrate(args) -> int:
     except ValueError as e:
         print(f"vtdex calibrate: {e}", file=sys.stderr)
         return 2
+    except PlanReplayError as e:  # a planned success that did not replay: nothing is written
+        print(f"vtdex calibrate: {e}", file=sys.stderr)
+        return 1
     card.setdefault("command", command)
     if args.out:
         js, md = write_card(card, args.out, command)

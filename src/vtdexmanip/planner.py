@@ -34,6 +34,10 @@ NEVER = -1e18
 """The score of a rollout that failed: below every return."""
 
 
+class PlanReplayError(RuntimeError):
+    """A planned episode that succeeded in the search did not succeed when replayed from its start."""
+
+
 @dataclass
 class PlannerConfig:
     samples: int = 32
@@ -237,7 +241,7 @@ def plan_object(run_dir: str, obj: str, split: str, episodes: int = 20, seed: in
             if verify and ep.success:
                 ok, _ = replay(env, ep)
                 if not ok:
-                    raise RuntimeError(f"planned episode {e} on {obj} succeeded in the search but not when its "
+                    raise PlanReplayError(f"planned episode {e} on {obj} succeeded in the search but not when its "
                                        "actions were replayed from its start: the simulation is not deterministic "
                                        "here (threads? an unstable reset?)")
             results.append(ep)

@@ -526,6 +526,20 @@ def update_best_per_object(card: dict) -> dict:
     return card
 
 
+def _best_table(best: dict, title: str) -> list[str]:
+    """Markdown lines of a best-controller-per-object summary (`update_best_per_object`) under `title`."""
+    at = sum(best[s]["objects_at_target"] for s in ("seen", "unseen"))
+    total = sum(best[s]["objects_total"] for s in ("seen", "unseen"))
+    lines = ["", f"{title}: **{at} of {total} objects** >= {100 * FEASIBILITY_TARGET:.0f}%.", "",
+             "| split | object | success | controller | target met |", "|---|---|---|---|---|"]
+    for split in ("seen", "unseen"):
+        for name, o in best[split]["objects"].items():
+            ok = "yes" if o["success_rate"] >= FEASIBILITY_TARGET else "no"
+            lines.append(f"| {split} | {name} | {100 * o['success_rate']:.0f}% ({o['episodes']} ep.) | "
+                         f"{o['controller']} | {ok} |")
+    return lines
+
+
 def card_markdown(card: dict, command: str) -> str:
     lines = [f"# Calibration card: `{card['task']}`", "", f"Produced by `{command}` "
              f"(at least {card['episodes_per_split']} episodes per split and policy, the same number on every "
@@ -623,30 +637,13 @@ def card_markdown(card: dict, command: str) -> str:
                              f"{p['mean_progress_max']:.2f} | {ok} |")
     fb = card.get("feasibility_best")
     if fb and card.get("feasibility_specialists"):
-        at = sum(fb[s]["objects_at_target"] for s in ("seen", "unseen"))
-        total = sum(fb[s]["objects_total"] for s in ("seen", "unseen"))
-        lines += ["", f"Best closed-loop controller per object (the generalist above or a specialist trained on "
-                      f"that object, `vtdex train --object NAME [--init-from RUN]`): **{at} of {total} objects** "
-                      f">= {100 * FEASIBILITY_TARGET:.0f}%.", "",
-                  "| split | object | success | controller | target met |", "|---|---|---|---|---|"]
-        for split in ("seen", "unseen"):
-            for name, o in fb[split]["objects"].items():
-                ok = "yes" if o["success_rate"] >= FEASIBILITY_TARGET else "no"
-                lines.append(f"| {split} | {name} | {100 * o['success_rate']:.0f}% ({o['episodes']} ep.) | "
-                             f"{o['controller']} | {ok} |")
+        lines += _best_table(fb, "Best closed-loop controller per object (the generalist above or a specialist "
+                                 "trained on that object, `vtdex train --object NAME [--init-from RUN]`)")
     fbp = card.get("feasibility_best_planned")
     if fbp:
-        at = sum(fbp[s]["objects_at_target"] for s in ("seen", "unseen"))
-        total = sum(fbp[s]["objects_total"] for s in ("seen", "unseen"))
-        lines += ["", f"Best controller per object counting the feasibility planner (a search on the simulator "
-                      f"guided by a policy, `vtdex calibrate --feasibility-planner`; each planned episode replayed "
-                      f"open loop): **{at} of {total} objects** >= {100 * FEASIBILITY_TARGET:.0f}%.", "",
-                  "| split | object | success | controller | target met |", "|---|---|---|---|---|"]
-        for split in ("seen", "unseen"):
-            for name, o in fbp[split]["objects"].items():
-                ok = "yes" if o["success_rate"] >= FEASIBILITY_TARGET else "no"
-                lines.append(f"| {split} | {name} | {100 * o['success_rate']:.0f}% ({o['episodes']} ep.) | "
-                             f"{o['controller']} | {ok} |")
+        lines += _best_table(fbp, "Best controller per object counting the feasibility planner (a search on the "
+                                  "simulator guided by a policy, `vtdex calibrate --feasibility-planner`; each planned "
+                                  "episode replayed open loop)")
     return "\n".join(lines) + "\n"
 
 

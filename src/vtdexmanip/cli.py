@@ -143,7 +143,9 @@ def cmd_train(args) -> int:
                     image_size=args.image_size, render_workers=args.render_workers,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
                     torch_threads=args.torch_threads, action_ema=args.action_ema,
-                    asymmetric=not args.symmetric, backend=args.backend, device=args.device, dr=_dr_dict(args),
+                    asymmetric=_asymmetric(args),
+                    original_noise=None if args.original_noise is None else args.original_noise == "on",
+                    backend=args.backend, device=args.device, dr=_dr_dict(args),
                     array_backend=args.array_backend or "numpy", init_from=args.init_from,
                     checkpoint_minutes=2.0 if args.checkpoint_minutes is None else args.checkpoint_minutes)
     run = args.resume or cfg.run_dir()
@@ -175,6 +177,12 @@ def _key_values(items, flag: str, example: str) -> dict:
         key, value = (x.strip() for x in item.split("=", 1))
         values[key] = value
     return values
+
+
+def _asymmetric(args) -> bool:
+    if args.asymmetric and args.symmetric:
+        raise ValueError("--asymmetric and --symmetric contradict each other: give one (the default is symmetric)")
+    return bool(args.asymmetric)
 
 
 def _task_set(args) -> dict:
@@ -475,8 +483,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--torch-threads", type=int, default=0, help="torch intra-op threads (0 = torch's default)")
     p.add_argument("--action-ema", type=float, default=1.0,
                    help="joint-target smoothing a in (0, 1]: target = a*new + (1-a)*previous (1 = off)")
+    p.add_argument("--asymmetric", action="store_true",
+                   help="the critic also gets the task's privileged state (controllers, teachers, studies; the "
+                        "benchmark's critic sees the actor's inputs)")
     p.add_argument("--symmetric", action="store_true",
-                   help="the critic sees only the actor's inputs (default: the critic also gets privileged state)")
+                   help="the critic sees only the actor's inputs (the default; kept for older command lines)")
+    p.add_argument("--original-noise", choices=("on", "off"), default=None,
+                   help="the original's observation / action noise during training (default: on in bottle_cap "
+                        "and table_reorient, whose original has it, off elsewhere)")
     p.add_argument("--out", default=None, help="run folder (default runs/<task>/<method>/seed<k>)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
     p.add_argument("--overwrite", action="store_true",

@@ -45,7 +45,8 @@ TRAIN_KEYS = {
     "bf16": ("--bf16", "flag"), "action_ema": ("--action-ema", "float"), "symmetric": ("--symmetric", "flag"),
     "no_privileged": ("--no-privileged", "flag"), "object": ("--object", "list"),
     "backend": ("--backend", "str"), "device": ("--device", "str"), "dr": ("--dr", "flag"),
-    "actor_privileged": ("--actor-privileged", "flag"),
+    "actor_privileged": ("--actor-privileged", "flag"), "asymmetric": ("--asymmetric", "flag"),
+    "original_noise": ("--original-noise", "str"), "task_set": ("--task-set", "kv"), "ppo_set": ("--ppo-set", "kv"),
 }
 BACKENDS = ("cpu", "warp")
 VARIANT_KEYS = {"name", "train", "tasks", "methods"}
@@ -122,6 +123,9 @@ class RunSpec:
             elif kind == "weights":
                 for name, path in value.items():
                     argv += [flag, f"{name}={path}"]
+            elif kind == "kv":
+                for name, v in value.items():
+                    argv += [flag, f"{name}={v}"]
             elif kind == "list":
                 for item in value:
                     argv += [flag, str(item)]
@@ -239,6 +243,10 @@ def _check_train(where: str, train: dict, path: str) -> dict:
                 if not isinstance(value, dict):
                     raise TypeError
                 out[key] = {str(k): os.path.abspath(os.path.expanduser(str(v))) for k, v in value.items()}
+            elif kind == "kv":
+                if not isinstance(value, dict):
+                    raise TypeError
+                out[key] = {str(k): v for k, v in value.items()}
             elif kind == "list":  # object names, or files PATH[@SCALE] (made absolute)
                 items = [str(v) for v in (value if isinstance(value, list) else [value])]
                 out[key] = [os.path.abspath(v) if os.path.exists(v.rsplit("@", 1)[0]) else v for v in items]
@@ -246,7 +254,7 @@ def _check_train(where: str, train: dict, path: str) -> dict:
                 out[key] = str(value)
         except (TypeError, ValueError):
             expect = {"int": "an integer", "float": "a number", "flag": "true or false", "pair": "[LOW, HIGH]",
-                      "weights": "a mapping NAME: PATH", "list": "a list", "str": "a string"}[kind]
+                      "weights": "a mapping NAME: PATH", "kv": "a mapping KEY: VALUE", "list": "a list", "str": "a string"}[kind]
             raise GridError(f"{path}: {where}.{key} must be {expect}, got {value!r}") from None
     if out.get("preset") not in (None, "quick", "paper"):
         raise GridError(f"{path}: {where}.preset must be quick or paper, got {out['preset']!r}")
@@ -359,12 +367,13 @@ def load_grid(path: str, out: str | None = None, train: dict | None = None) -> G
     from ..models.methods import get_method
 
     specs = []
-    for vname, vtrain, vtasks, vmethods in parsed_variants:
+    # seeds outermost: a grid stopped part-way has the same seeds done in every cell
+    for seed, (vname, vtrain, vtasks, vmethods) in ((s, v) for s in seeds for v in parsed_variants):
         for task in vtasks:
             for method in vmethods:
                 images = get_method(method).needs_images
                 default_rate = DEFAULT_STEPS_PER_S["vision" if images else "state"]
-                for seed in seeds:
+                if True:
                     parts = [root, task, method] + ([] if vname == "default" else [vname]) + [f"seed{seed}"]
                     specs.append(RunSpec(
                         grid=name, task=task, method=method, seed=seed, variant=vname,

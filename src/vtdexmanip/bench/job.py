@@ -16,6 +16,7 @@ import sys
 import time
 
 from ..atomic import atomic_write_json
+from ..rl.run_config import PROTOCOL
 from .grid import RunSpec
 from .records import read_json
 
@@ -31,7 +32,7 @@ def evaluate_run(spec: RunSpec) -> dict:
 
     counts = {r["task"]: {"seen": len(r["seen"]), "unseen": len(r["unseen"])} for r in task_table()}[spec.task]
     cfg = run_config_from_dir(spec.run_dir)
-    out = {"conditions": {}, "episodes_per_split": spec.episodes, "deterministic": True}
+    out = {"conditions": {}, "episodes_per_split": spec.episodes, "deterministic": True, "sampled": True}
     t0 = time.time()
     for cond in spec.evals:
         overrides = None
@@ -45,7 +46,10 @@ def evaluate_run(spec: RunSpec) -> dict:
             r = evaluate(spec.run_dir, split=split, episodes=per_object, num_envs=spec.eval_num_envs,
                          seed=spec.eval_seed, tactile=overrides)
             s = r["splits"][split]
+            sampled = evaluate(spec.run_dir, split=split, episodes=per_object, num_envs=spec.eval_num_envs,
+                               seed=spec.eval_seed, tactile=overrides, stochastic=True)["splits"][split]
             res[split] = {"success_rate": s["success_rate"], "episodes": s["episodes"],
+                          "sampled_success_rate": sampled["success_rate"],
                           "episodes_per_object": per_object, "iteration": r["iteration"],
                           "objects": {k: v["success_rate"] for k, v in s["objects"].items()}}
         out["conditions"][cond.name] = {"overrides": cond.overrides(), "tactile": overrides, "splits": res}
@@ -64,8 +68,9 @@ def check_resumable(spec: RunSpec) -> None:
     want = {"tactile.threshold": t.get("tac_threshold", 0.01), "tactile.noise_std": t.get("tac_noise", 0.0),
             "tactile.hysteresis": t.get("tac_hysteresis"), "tactile.mask": t.get("mask"),
             "camera": t.get("camera", "ego"), "action_ema": t.get("action_ema", 1.0),
-            "asymmetric": not t.get("symmetric", False), "privileged": not t.get("no_privileged", False),
-            "bf16": t.get("bf16", False), "random_weights": t.get("random_weights", False)}
+            "asymmetric": bool(t.get("asymmetric", False)), "privileged": not t.get("no_privileged", False),
+            "bf16": t.get("bf16", False), "random_weights": t.get("random_weights", False),
+            "protocol": PROTOCOL}
     if "image_size" in t:
         want["image_size"] = t["image_size"]
     have = {k: (getattr(cfg.tactile, k.split(".", 1)[1]) if k.startswith("tactile.") else getattr(cfg, k))
@@ -82,6 +87,8 @@ def check_resumable(spec: RunSpec) -> None:
             same = h == w
         if not same:
             bad.append(f"{key}: the run has {h!r}, the grid asks {w!r}")
+    if {k: str(v) for k, v in (t.get("task_set") or {}).items()} != {k: str(v) for k, v in cfg.task_set.items()}:
+        bad.append(f"task_set: the run has {cfg.task_set!r}, the grid asks {t.get('task_set') or {}!r}")
     if t.get("weights") and {k: os.path.abspath(v) for k, v in t["weights"].items()} != {
             k: os.path.abspath(v) for k, v in (cfg.weights or {}).items()}:
         bad.append(f"weights: the run has {cfg.weights!r}, the grid asks {t['weights']!r}")

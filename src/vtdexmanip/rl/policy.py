@@ -160,3 +160,39 @@ class _ExportFusion(nn.Module):
     @property
     def output_names(self):
         return ["actions"]
+
+
+def _original_gaussian():
+    from rsl_rl.modules.distribution import GaussianDistribution
+    from torch.distributions import Normal
+
+    class OriginalGaussian(GaussianDistribution):
+        """The original benchmark's action distribution (facts section 4): a learnable sigma = exp(log_std) per
+        action, used as the Cholesky factor of a diagonal covariance ``diag(sigma**2)``, so that the actions' std
+        is sigma**2 (0.64 at init_std 0.8); the KL that sets the adaptive learning rate is computed as if the std
+        were sigma. `params` and `std` report the actions' std (sigma**2)."""
+
+        def update(self, mlp_output: torch.Tensor) -> None:
+            log_sigma = self.log_std_param.clamp(self.log_std_range[0], self.log_std_range[1])
+            self._distribution = Normal(mlp_output, torch.exp(2.0 * log_sigma))
+
+        def kl_divergence(self, old_params, new_params) -> torch.Tensor:
+            (old_mean, old_std), (new_mean, new_std) = old_params, new_params
+            return torch.distributions.kl_divergence(Normal(old_mean, old_std.sqrt()),
+                                                     Normal(new_mean, new_std.sqrt())).sum(dim=-1)
+
+    return OriginalGaussian
+
+
+def distribution_class(exploration: str):
+    """The rsl_rl distribution class of a PPO preset's `exploration` ("original" or "rsl")."""
+    if exploration == "original":
+        return OriginalGaussian
+    if exploration == "rsl":
+        from rsl_rl.modules.distribution import GaussianDistribution
+
+        return GaussianDistribution
+    raise ValueError(f"exploration must be 'original' or 'rsl', got {exploration!r} (--ppo-set exploration=...)")
+
+
+OriginalGaussian = _original_gaussian()

@@ -17,6 +17,29 @@ from ..models.methods import get_method
 from ..tactile import TactileConfig
 
 
+PROTOCOL = 2
+"""The benchmark protocol new runs are trained under (``protocol`` in config.json; runs without it are 1):
+
+* 1: the hand's mount follows each object (placement "object"), asymmetric critic, no observation / action
+  noise, rsl_rl's exploration std;
+* 2: the original's protocol: the task's mount (placement "task", tasks/common.py), the critic sees the
+  actor's inputs, the original's observation / action noise in BottleCap and Table reorientation
+  (`ORIGINAL_NOISE`), the original's exploration std and KL (`PPOPreset.exploration`).
+`vtdex report` keeps runs of different protocols in different cells."""
+
+ORIGINAL_NOISE_TASKS = ("bottle_cap", "table_reorient")
+"""Tasks whose original turns on observation / action noise (`task.randomize`, facts section 2)."""
+
+ORIGINAL_NOISE = {"proprio_noise": 0.002, "proprio_correlated": 0.001, "action_noise": 0.05,
+                  "action_correlated": 0.015, "schedule_steps": 40000, "tactile_noise": 0.0,
+                  "object_mass": None, "friction": None, "joint_damping": None, "actuator_gain": None}
+"""The original's noise as a `sim2real.randomization.DRConfig`: proprioception sigma 0.002 + correlated 0.001,
+actions 0.05 + correlated 0.015, ramped over 40,000 steps; no tactile or physics randomization."""
+
+PLACEMENT_TASKS = ("bottle_cap", "faucet", "lever")
+"""Tasks with a `placement` option (tasks/common.py `PLACEMENTS`); protocol 1 runs use placement "object"."""
+
+
 @dataclass
 class PPOPreset:
     num_envs: int
@@ -35,6 +58,10 @@ class PPOPreset:
     entropy_coef: float = 0.0
     max_grad_norm: float = 1.0
     save_interval: int = 50
+    exploration: str = "original"
+    """"original": the original's Gaussian, whose effective action std is sigma**2 (0.64 at init_std 0.8) while the
+    KL of the adaptive learning rate is computed as if it were sigma (`rl.policy.OriginalGaussian`); "rsl":
+    rsl_rl's Gaussian with std sigma and a consistent KL (runs before protocol 2)."""
 
 
 PRESETS: dict[str, PPOPreset] = {
@@ -150,8 +177,14 @@ class RunConfig:
     random_weights: bool = False
     """Build pretrained encoders with random weights (smoke tests only; results are meaningless)."""
     bf16: bool = False
-    asymmetric: bool = True
-    """The critic also sees the task's privileged state (the actor keeps the benchmark's inputs)."""
+    asymmetric: bool = False
+    """The critic also sees the task's privileged state (the actor keeps the benchmark's inputs): for
+    controllers, teachers and studies (`--asymmetric`); the benchmark's critic sees the actor's inputs."""
+    original_noise: bool | None = None
+    """The original's observation / action noise (`ORIGINAL_NOISE`) during training; None: on for the tasks
+    whose original has it (`ORIGINAL_NOISE_TASKS`) under protocol 2, off otherwise."""
+    protocol: int = PROTOCOL
+    """The benchmark protocol of the run (`PROTOCOL`); read as 1 from runs that do not record it."""
     action_ema: float = 1.0
     """Joint-target smoothing factor (1 = off, the benchmark); see EnvConfig.action_ema."""
     backend: str = "cpu"
@@ -180,6 +213,8 @@ class RunConfig:
 
     def __post_init__(self):
         self.tactile = TactileConfig.from_dict(self.tactile)
+        if self.protocol not in (1, PROTOCOL):
+            raise ValueError(f"protocol must be 1 or {PROTOCOL}, got {self.protocol!r}")
         if self.array_backend not in ("numpy", "torch"):
             raise ValueError(f"array_backend must be 'numpy' or 'torch', got {self.array_backend!r}")
         if self.array_backend == "torch" and self.backend != "warp":
@@ -201,7 +236,29 @@ class RunConfig:
             p.num_envs = self.num_envs
         if self.iterations is not None:
             p.iterations = self.iterations
+        if self.protocol < 2:
+            p.exploration = "rsl"
         return preset_with(p, self.ppo_set) if self.ppo_set else p
+
+    def noise_on(self) -> bool:
+        """Whether training adds the original's observation / action noise (`original_noise`)."""
+        if self.original_noise is not None:
+            return bool(self.original_noise)
+        return self.protocol >= 2 and self.task in ORIGINAL_NOISE_TASKS
+
+    def env_dr(self) -> dict | None:
+        """The training env's randomization: the run's `dr`, else the original's noise when it is on."""
+        if self.dr is not None:
+            return self.dr
+        return dict(ORIGINAL_NOISE) if self.noise_on() else None
+
+    def task_overrides(self) -> dict:
+        """The task config overrides the run's env is built with: `task_set`, plus placement "object" for
+        protocol 1 runs of the placement tasks (unless `task_set` names a placement)."""
+        out = dict(self.task_set)
+        if self.protocol < 2 and self.task in PLACEMENT_TASKS and "placement" not in out:
+            out["placement"] = "object"
+        return out
 
     def resolved_image_size(self) -> int:
         if self.image_size is not None:
@@ -220,6 +277,8 @@ LEGACY_RUN_KEYS: dict[str, str] = {}
 def run_config_from_dict(data: dict) -> RunConfig:
     """A `RunConfig` from the "run" part of a ``config.json`` (old and new runs alike)."""
     data = {LEGACY_RUN_KEYS.get(k, k): v for k, v in data.items()}
+    if "protocol" not in data:  # a run from before protocol 2: its defaults were those of protocol 1
+        data = {"protocol": 1, "asymmetric": True, "original_noise": False, **data}
     known = {f.name for f in dataclasses.fields(RunConfig)}
     unknown = sorted(set(data) - known)
     if unknown:

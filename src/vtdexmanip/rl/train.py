@@ -95,8 +95,8 @@ def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "s
                    config.tactile if tactile is None else tactile, objects,
                    camera=config.camera if method.needs_images else None, image_size=size,
                    render_workers=config.render_workers, action_ema=config.action_ema,
-                   backend=config.backend, device=config.device, dr=config.dr if dr else None,
-                   task_set=config.task_set, array_backend=config.array_backend)
+                   backend=config.backend, device=config.device, dr=config.env_dr() if dr else None,
+                   task_set=config.task_overrides(), array_backend=config.array_backend)
     if pipeline is None:
         pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
     groups = policy_groups(config.method, type(env.task), config.privileged, config.actor_privileged)
@@ -127,9 +127,7 @@ def rsl_train_cfg(preset: PPOPreset, method_name: str, groups: list[str] | None 
                   critic: list[str] | None = None) -> dict:
     from rsl_rl.algorithms import PPO
     from rsl_rl.models import MLPModel
-    from rsl_rl.modules.distribution import GaussianDistribution
-
-    from .policy import FusionModel
+    from .policy import FusionModel, distribution_class
 
     method = get_method(method_name)
     common = {"class_name": MLPModel, "hidden_dims": list(preset.hidden_dims), "activation": "elu"}
@@ -141,7 +139,8 @@ def rsl_train_cfg(preset: PPOPreset, method_name: str, groups: list[str] | None 
         "save_interval": preset.save_interval,
         "obs_groups": {"actor": list(groups or method.obs_groups),
                        "critic": list(critic or groups or method.obs_groups)},
-        "actor": {**common, "distribution_cfg": {"class_name": GaussianDistribution, "init_std": preset.init_std,
+        "actor": {**common, "distribution_cfg": {"class_name": distribution_class(preset.exploration),
+                                                 "init_std": preset.init_std,
                                                  "std_type": "log"}},
         "critic": dict(common),
         "algorithm": {

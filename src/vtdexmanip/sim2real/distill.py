@@ -118,7 +118,7 @@ def student_run_config(teacher_cfg: RunConfig, method: str, *, task: str | None 
                      objects=teacher_cfg.objects, object_files=dict(teacher_cfg.object_files),
                      camera=camera or teacher_cfg.camera, image_size=image_size, render_workers=0,
                      weights=dict(weights or {}), random_weights=random_weights, bf16=bf16, asymmetric=False,
-                     action_ema=teacher_cfg.action_ema, dr=drd, task_set=dict(teacher_cfg.task_set))
+                     action_ema=teacher_cfg.action_ema, dr=drd, task_set=teacher_cfg.task_overrides())
 
 
 class Distiller:
@@ -131,7 +131,7 @@ class Distiller:
         self.preset = preset
         self.env = make_env(run.task, preset.num_envs, run.seed, "seen", run.nthread, run.tactile, run.objects,
                             camera=run.camera, image_size=run.resolved_image_size(), render_workers=0,
-                            action_ema=run.action_ema, dr=run.dr, task_set=run.task_set)
+                            action_ema=run.action_ema, dr=run.dr, task_set=run.task_overrides())
         inner = FeaturePipeline(get_method(run.method), run.resolved_image_size(), run.weights, run.random_weights,
                                 run.bf16)
         self.augment = ImageAugment(AugmentConfig.from_dict(dcfg.augment), seed=run.seed) \

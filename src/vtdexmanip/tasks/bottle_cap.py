@@ -22,7 +22,8 @@ from ..sim.objects.bottles import Bottle, bottles
 from ..sim.user_bottles import UserBottle, load_user_bottle
 from .base import EnvConfig, Task, VTDexEnv
 from ..xp import namespace
-from .common import angle_term, tip_height_term
+from .common import (angle_term, check_placement, part_offsets, shift_new_bodies, tip_height_term,
+                     top_level_bodies)
 
 
 @dataclass
@@ -39,10 +40,22 @@ class BottleCapConfig:
     cap_damping: float = 0.01
     """Viscous cap damping (N m s/rad); the original's 0.1 sits on a drive-less DOF (deviations)."""
     cap_friction: float = 1.0
+    placement: str = "task"
+    """"task": one hand mount for every bottle, each bottle at its own offset (`part_offsets`); "object": the
+    mount follows each bottle's cap (`palm_clearance` above it), as runs before protocol 2 (tasks/common.py)."""
     palm_clearance: float = 0.035
-    """Palm surface height above the cap's top at the zero pose (m)."""
+    """Placement "object": palm surface height above the cap's top at the zero pose (m)."""
     knuckle_offset: float = 0.015
-    """How far the index/middle knuckles sit behind the cap axis (m)."""
+    """How far the index/middle knuckles sit behind the cap axis (m); with placement "task", behind the
+    axis of a bottle at offset 0."""
+    cap_top_height: float = 0.16
+    """Placement "task": height of the cap's top above the table for a bottle at offset 0 (m)."""
+    mount_clearance: float = 0.045
+    """Placement "task": palm surface height above `cap_top_height` at the zero pose (m)."""
+    offset_half_span: tuple[float, float] = (0.0075, 0.01)
+    """Placement "task": the seen bottles' offsets (x along the fingers, z) span +-these (m)."""
+    offset_unseen_beyond: tuple[float, float] = (0.005, 0.0075)
+    """Placement "task": the unseen bottles' offsets lie up to this far beyond the seen span (m)."""
     hand_q_interval: float = 0.05
     hand_v_interval: float = 0.1
     hand_root_noise: float = 0.01
@@ -73,6 +86,7 @@ class BottleCapTask(Task):
         spec = scene.new_scene(env_config.timestep)
         scene.add_table(spec)
         top = scene.TABLE_HEIGHT
+        before = top_level_bodies(spec)
         if isinstance(obj, UserBottle):  # the file's bottle, its cap on cap_hinge (sim/user_bottles.py)
             obj.add_to(spec, top, cfg.cap_damping, cfg.cap_friction)
         else:
@@ -95,7 +109,13 @@ class BottleCapTask(Task):
             cap.add_geom(name="cap_mark", type=mujoco.mjtGeom.mjGEOM_BOX,
                          size=[obj.cap_radius * 0.8, 0.0025, 0.0006], pos=[obj.cap_radius * 0.2, 0, obj.cap_height],
                          rgba=[1, 1, 1, 1], contype=0, conaffinity=0, mass=0, density=0)
-        pos, quat = scene.palm_down_mount((-cfg.knuckle_offset, 0.0), top + obj.cap_top + cfg.palm_clearance)
+        if cfg.placement == "task":
+            shift = self.placement_shift(obj)
+            shift_new_bodies(spec, before, shift, "bottle", getattr(obj, "body_radius", 0.03))
+            pos, quat = scene.palm_down_mount((-cfg.knuckle_offset, 0.0),
+                                              top + cfg.cap_top_height + cfg.mount_clearance)
+        else:
+            pos, quat = scene.palm_down_mount((-cfg.knuckle_offset, 0.0), top + obj.cap_top + cfg.palm_clearance)
         attach_hand(spec, "rh/", pos, quat)
         # contact sensors: is there a contact with the cap inside pad i's sensing volume (either geom order)?
         for pad in PAD_NAMES:
@@ -106,14 +126,31 @@ class BottleCapTask(Task):
         scene.add_camera(spec, "third", np.array([0.25, 0.35, 0.5]) + [0, 0, top], np.array([-0.02, -0.02, 0.1]) + [0, 0, top])
         return spec
 
+    def placement_shift(self, obj) -> np.ndarray:
+        """Where `obj` stands relative to its own build position (x, y, z; m): with placement "task", its
+        tabulated offset from the task's reference (the cap's top at `cap_top_height`, a user bottle at offset
+        0); with placement "object", zero (the hand moves instead)."""
+        cfg = self.config
+        if check_placement(cfg.placement) == "object":
+            return np.zeros(3)
+        named = not isinstance(obj, UserBottle)
+        dx, dz = (self._offsets(axis)[obj.name] if named else 0.0 for axis in (0, 1))
+        return np.array([dx, 0.0, cfg.cap_top_height + dz - obj.cap_top])
+
+    def _offsets(self, axis: int) -> dict[str, float]:
+        cfg = self.config
+        seen, unseen = ([b.name for b in bottles(s)] for s in ("seen", "unseen"))
+        return part_offsets(seen, unseen, cfg.offset_half_span[axis], cfg.offset_unseen_beyond[axis], 101 + axis)
+
     def setup(self, env: VTDexEnv) -> None:
         m = env.model
         joint = m.joint("cap_hinge")
         self.cap_q, self.cap_d = int(joint.qposadr[0]), int(joint.dofadr[0])
         self.gate_adr = env.on_device(np.array([m.sensor_adr[m.sensor(f"cap_contact_{p}").id] for p in PAD_NAMES]))
         self.cap_body = m.body("cap").id
-        self.cap_center_z = env.on_device(np.array([scene.TABLE_HEIGHT + env.objects[k].cap_center
-                                                    for k in env.object_index]))
+        self.cap_center_z = env.on_device(np.array([
+            scene.TABLE_HEIGHT + env.objects[k].cap_center + self.placement_shift(env.objects[k])[2]
+            for k in env.object_index]))
 
     # -- state access -------------------------------------------------------------------------------
     def cap_angle(self, env: VTDexEnv) -> np.ndarray:

@@ -48,6 +48,74 @@ def place_hands(env: VTDexEnv, ids: np.ndarray, homes: dict[str, tuple[np.ndarra
         env.place_mount(ids, prefix, pos[ids], quat[ids])
 
 
+# -- the hand finds the object: one mount per task, objects at their own offsets ----------------------------
+PLACEMENTS = ("task", "object")
+"""How BottleCap, Faucet and Lever place hand and object (`placement` in their configs):
+
+* ``"task"`` (the benchmark protocol): the hand's mount is the task's, one pose for every object, and each
+  named object stands at its own offset (`part_offsets`) from the task's reference point, so the offset from
+  the hand to the part it must touch differs across objects (and across resets, by the hand's root noise);
+* ``"object"``: the mount is computed from each object's geometry (a fixed clearance above its part and a
+  fixed offset from its axis): the hand starts at the same place relative to every part. Runs recorded
+  before protocol 2 use it (`rl.run_config.PROTOCOL`); it is kept for them and for the placement ablation."""
+
+
+def check_placement(value: str) -> str:
+    if value not in PLACEMENTS:
+        raise ValueError(f"placement must be one of {', '.join(PLACEMENTS)}, got {value!r} "
+                         "(--task-set placement=task or placement=object)")
+    return value
+
+
+def part_offsets(seen: list[str], unseen: list[str], half_span: float, unseen_beyond: float,
+                 seed: int) -> dict[str, float]:
+    """Offsets (m) of the named objects along one axis: the seen objects get evenly spaced values over
+    [-half_span, half_span] in a fixed shuffled order (`seed`), the unseen ones values outside that range,
+    alternately below and above it, up to `unseen_beyond` beyond its ends, so that they sit where no seen
+    object does. Deterministic: the same names give the same offsets."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    grid = np.linspace(-half_span, half_span, len(seen)) if len(seen) > 1 else np.zeros(len(seen))
+    for name, value in zip(seen, grid[rng.permutation(len(seen))]):
+        out[name] = float(value)
+    pairs = (len(unseen) + 1) // 2
+    values = []
+    for j in range(len(unseen)):
+        step = (j // 2 + 1) / pairs
+        values.append((1 if j % 2 else -1) * (half_span + unseen_beyond * step))
+    values = np.array(values)[rng.permutation(len(unseen))] if unseen else []
+    for name, value in zip(unseen, values):
+        out[name] = float(value)
+    return out
+
+
+def shift_new_bodies(spec: mujoco.MjSpec, before: set[str], shift, stand_body: str | None = None,
+                     stand_radius: float = 0.02) -> None:
+    """Move the top-level bodies added to `spec` since `before` (their names) by `shift` (x, y, z; m). With a
+    `stand_body` (a static body among them whose origin stands on the table) a raised object gets a stand:
+    a cylinder of `stand_radius` from the table to the body's origin; it is an inert hidden slot when the
+    object is not raised, so that every object of a task keeps one model layout."""
+    from ..sim import scene
+
+    shift = np.asarray(shift, dtype=float)
+    for body in spec.worldbody.bodies:
+        if body.name not in before:
+            body.pos = (np.asarray(body.pos, dtype=float) + shift).tolist()
+    if stand_body is None:
+        return
+    body = spec.body(stand_body)
+    geom = body.add_geom(name="object_stand", type=mujoco.mjtGeom.mjGEOM_CYLINDER, rgba=[0.45, 0.45, 0.45, 1])
+    if shift[2] > 1e-4:
+        geom.size = [stand_radius, shift[2] / 2, 0]
+        geom.pos = [0, 0, -shift[2] / 2]
+    else:
+        scene.hide_geom(geom)
+
+
+def top_level_bodies(spec: mujoco.MjSpec) -> set[str]:
+    return {b.name for b in spec.worldbody.bodies}
+
+
 def world_angular_velocity(q: np.ndarray, qvel_rot: np.ndarray) -> np.ndarray:
     """A free joint's angular velocity is in the body frame; this rotates it into the world frame."""
     return quat_rotate(q, qvel_rot)

@@ -26,7 +26,8 @@ from ..sim.objects.faucets import NUM_ARMS, SEEN_FAUCETS, Faucet, faucets
 from ..sim.quat import quat_rotate_inverse
 from ..xp import namespace
 from .base import EnvConfig, Task, VTDexEnv
-from .common import angle_term, mount_homes, place_hands, tip_height_term
+from .common import (angle_term, check_placement, mount_homes, part_offsets, place_hands, shift_new_bodies,
+                     tip_height_term, top_level_bodies)
 
 CYLINDER = mujoco.mjtGeom.mjGEOM_CYLINDER
 CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
@@ -52,8 +53,22 @@ class FaucetConfig:
     """Impedance of the hinge's friction constraint. With MuJoCo's default (0.9) the light handle creeps
     at about 1.5 rad/s under 60 % of the friction torque; 0.999 makes it hold (creep about 0.03 rad/s)."""
     handle_friction: float = 1.0
+    placement: str = "task"
+    """"task": one hand mount for every faucet, each faucet at its own offset (`part_offsets`); "object": the
+    mount follows each handle (`palm_clearance` above it, knuckles behind its hub), as runs before protocol 2."""
     palm_clearance: float = 0.02
-    """Palm surface height above the handle's top at the zero pose (m)."""
+    """Placement "object": palm surface height above the handle's top at the zero pose (m)."""
+    handle_top_height: float = 0.16
+    """Placement "task": height of the handle's top above the table for a faucet at offset 0 (m)."""
+    mount_clearance: float = 0.035
+    """Placement "task": palm surface height above `handle_top_height` at the zero pose (m)."""
+    mount_knuckle_x: float = -0.02
+    """Placement "task": where the index/middle knuckles sit along the fingers, relative to the hinge axis of a
+    faucet at offset 0 (m; the seen hubs' mean radius behind it)."""
+    offset_half_span: tuple[float, float] = (0.01, 0.015)
+    """Placement "task": the seen faucets' offsets (x along the fingers, z) span +-these (m)."""
+    offset_unseen_beyond: tuple[float, float] = (0.005, 0.0075)
+    """Placement "task": the unseen faucets' offsets lie up to this far beyond the seen span (m)."""
     knuckle_offset: float = 0.0
     """How far the index/middle knuckles sit behind the hub's rear edge (m); the hub's radius plus this
     is their distance behind the hinge axis, so curled fingers land on the hub and the arms."""
@@ -122,6 +137,7 @@ class FaucetTask(Task):
         spec.compiler.degree = False  # angles in this spec are radians (MjSpec's default unit is degrees)
         scene.add_table(spec)
         top = scene.TABLE_HEIGHT
+        before = top_level_bodies(spec)
         if isinstance(obj, UserFaucet):
             self._add_tap(spec, obj.tap, top)
             self._add_user_handle(spec, obj, top)
@@ -129,8 +145,14 @@ class FaucetTask(Task):
             self._add_tap(spec, obj, top)
             self._add_handle(spec, obj, top)
         spec.add_exclude(bodyname1="faucet", bodyname2="handle")  # the hub rests on the bonnet
-        pos, quat = scene.palm_down_mount((-(obj.hub_radius + cfg.knuckle_offset), 0.0),
-                                          top + obj.handle_top + cfg.palm_clearance)
+        if cfg.placement == "task":
+            tap = obj.tap if isinstance(obj, UserFaucet) else obj
+            shift_new_bodies(spec, before, self.placement_shift(obj), "faucet", tap.base_radius)
+            pos, quat = scene.palm_down_mount((cfg.mount_knuckle_x, 0.0),
+                                              top + cfg.handle_top_height + cfg.mount_clearance)
+        else:
+            pos, quat = scene.palm_down_mount((-(obj.hub_radius + cfg.knuckle_offset), 0.0),
+                                              top + obj.handle_top + cfg.palm_clearance)
         attach_hand(spec, "rh/", pos, quat)
         for pad in PAD_NAMES:  # a contact with the handle (subtree) inside pad i's volume?
             spec.add_sensor(name=f"handle_contact_{pad}", type=mujoco.mjtSensor.mjSENS_CONTACT,
@@ -208,6 +230,22 @@ class FaucetTask(Task):
                         contype=0, conaffinity=0, mass=0, density=0)
         handle.add_site(name="handle_grip", pos=[0, 0, f.arm_z], size=[0.004] * 3, group=5)
 
+    def placement_shift(self, obj) -> np.ndarray:
+        """Where `obj` stands relative to its own build position (x, y, z; m): with placement "task", its
+        tabulated offset from the task's reference (the handle's top at `handle_top_height`; a user faucet at
+        offset 0); with placement "object", zero (the hand moves instead)."""
+        cfg = self.config
+        if check_placement(cfg.placement) == "object":
+            return np.zeros(3)
+        named = not isinstance(obj, UserFaucet)
+        dx, dz = (self._offsets(axis)[obj.name] if named else 0.0 for axis in (0, 1))
+        return np.array([dx, 0.0, cfg.handle_top_height + dz - obj.handle_top])
+
+    def _offsets(self, axis: int) -> dict[str, float]:
+        cfg = self.config
+        seen, unseen = ([f.name for f in faucets(s)] for s in ("seen", "unseen"))
+        return part_offsets(seen, unseen, cfg.offset_half_span[axis], cfg.offset_unseen_beyond[axis], 201 + axis)
+
     def setup(self, env: VTDexEnv) -> None:
         m = env.model
         joint = m.joint("handle_hinge")
@@ -217,8 +255,9 @@ class FaucetTask(Task):
         self.grip_site = m.site("handle_grip").id
         self.palm_body = m.body(hand_names(env.task.tactile_hand)["palm"]).id
         self.mount_home = mount_homes(env)
-        self.grip_z = env.on_device(np.array([scene.TABLE_HEIGHT + env.objects[k].grip_height
-                                              for k in env.object_index]))
+        self.grip_z = env.on_device(np.array([
+            scene.TABLE_HEIGHT + env.objects[k].grip_height + self.placement_shift(env.objects[k])[2]
+            for k in env.object_index]))
 
     # -- state access -------------------------------------------------------------------------------
     def handle_angle(self, env: VTDexEnv) -> np.ndarray:

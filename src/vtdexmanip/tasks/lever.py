@@ -28,7 +28,8 @@ from ..sim.objects.levers import (BASE_SLOTS, KINDS, SEEN_MECHANISMS, SLIDER_SLO
 from ..sim.quat import quat_rotate, quat_rotate_inverse
 from ..xp import namespace
 from .base import EnvConfig, Task, VTDexEnv
-from .common import mount_homes, place_hands
+from .common import (check_placement, mount_homes, part_offsets, place_hands, shift_new_bodies,
+                     top_level_bodies)
 
 BOX = mujoco.mjtGeom.mjGEOM_BOX
 CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
@@ -107,8 +108,19 @@ class LeverConfig:
     slide_frictionloss: float = 1.5
     surface_friction: float = 1.0
     slider_mass: float = 1.0
+    placement: str = "task"
+    """"task": one hand mount for every lever, each mechanism at its own offset (`part_offsets`); "object": the
+    mount follows each mechanism's top (`palm_clearance` above it), as runs before protocol 2."""
     palm_clearance: float = 0.025
-    """Palm surface height above the mechanism's top at the zero pose (m)."""
+    """Placement "object": palm surface height above the mechanism's top at the zero pose (m)."""
+    top_height: float = 0.10
+    """Placement "task": height of the mechanism's top above the table for a lever at offset 0 (m)."""
+    mount_clearance: float = 0.0375
+    """Placement "task": palm surface height above `top_height` at the zero pose (m)."""
+    offset_half_span: tuple[float, float] = (0.01, 0.015)
+    """Placement "task": the seen levers' offsets (x along the fingers, z) span +-these (m)."""
+    offset_unseen_beyond: tuple[float, float] = (0.005, 0.0075)
+    """Placement "task": the unseen levers' offsets lie up to this far beyond the seen span (m)."""
     handle_reach: float = 0.05
     """How far ahead of the index/middle knuckles (along the fingers) the handle sits (m)."""
     handle_lateral: float = -0.011
@@ -154,6 +166,7 @@ class LeverTask(Task):
         top = scene.TABLE_HEIGHT
         layout = obj.layout()
         friction = [cfg.surface_friction, 0.005, 0.0001]
+        before = top_level_bodies(spec)
         base = spec.worldbody.add_body(name="mechanism", pos=[0, 0, top])
         slider = spec.worldbody.add_body(name="slider", pos=[0, 0, top + obj.axis_height])
         user = isinstance(obj, UserMechanism)
@@ -189,7 +202,11 @@ class LeverTask(Task):
         slider.add_site(name="handle", pos=list(obj.handle_offset), size=[0.004] * 3, group=5)
         spec.add_exclude(bodyname1="mechanism", bodyname2="slider")  # the slider rides in / on its rail
         knuckle = (-cfg.handle_reach, -cfg.handle_lateral)
-        pos, quat = scene.palm_down_mount(knuckle, top + obj.top + cfg.palm_clearance)
+        if cfg.placement == "task":
+            shift_new_bodies(spec, before, self.placement_shift(obj), "mechanism", 0.02)
+            pos, quat = scene.palm_down_mount(knuckle, top + cfg.top_height + cfg.mount_clearance)
+        else:
+            pos, quat = scene.palm_down_mount(knuckle, top + obj.top + cfg.palm_clearance)
         attach_hand(spec, "rh/", pos, quat)
         for pad in PAD_NAMES:  # a contact with the slider (subtree) inside pad i's volume?
             spec.add_sensor(name=f"slider_contact_{pad}", type=mujoco.mjtSensor.mjSENS_CONTACT,
@@ -199,6 +216,22 @@ class LeverTask(Task):
         scene.add_camera(spec, "ego", np.array([0.3, -0.25, 0.3]) + ref, np.array([0.0, 0.0, 0.06]) + ref)
         scene.add_camera(spec, "third", np.array([0.35, 0.3, 0.35]) + ref, np.array([0.0, -0.05, 0.05]) + ref)
         return spec
+
+    def placement_shift(self, obj) -> np.ndarray:
+        """Where `obj` stands relative to its own build position (x, y, z; m): with placement "task", its
+        tabulated offset from the task's reference (the mechanism's top at `top_height`; a user lever at offset
+        0); with placement "object", zero (the hand moves instead)."""
+        cfg = self.config
+        if check_placement(cfg.placement) == "object":
+            return np.zeros(3)
+        named = not isinstance(obj, UserMechanism)
+        dx, dz = (self._offsets(axis)[obj.name] if named else 0.0 for axis in (0, 1))
+        return np.array([dx, 0.0, cfg.top_height + dz - obj.top])
+
+    def _offsets(self, axis: int) -> dict[str, float]:
+        cfg = self.config
+        seen, unseen = ([m.name for m in mechanisms(s)] for s in ("seen", "unseen"))
+        return part_offsets(seen, unseen, cfg.offset_half_span[axis], cfg.offset_unseen_beyond[axis], 301 + axis)
 
     def setup(self, env: VTDexEnv) -> None:
         m = env.model

@@ -27,11 +27,13 @@ import math
 import os
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ..atomic import atomic_path, atomic_write_text
 from .paper_tables import TABLES, TASK_TITLES, paper_cell
 from .records import BENCH_FILE, config_hash, read_json
 
-PROPERTY_DEFAULTS = {"camera": "ego", "tac_threshold": 0.01, "tac_noise": 0.0, "tac_hysteresis": None, "mask": None,
+PROPERTY_DEFAULTS = {"protocol": 2, "camera": "ego", "tac_threshold": 0.01, "tac_noise": 0.0, "tac_hysteresis": None, "mask": None,
                      "eval_noise": None, "eval_hysteresis": None, "eval_threshold": None, "eval_mask": None}
 """Run properties that the paper's tables vary, and their values in the paper's main setting."""
 SPLITS = ("seen", "unseen")
@@ -71,6 +73,11 @@ class Cell:
     def values(self, split: str) -> list[float]:
         return [100.0 * res[split]["success_rate"] for _, res in self.runs if split in res]
 
+    def scores(self, split: str, sampled: bool = False) -> list[float]:
+        """Per-seed success rates in [0, 1], sorted by seed (sampled actions: None where not evaluated)."""
+        key = "sampled_success_rate" if sampled else "success_rate"
+        return [res[split].get(key) for r, res in sorted(self.runs, key=lambda x: x[0].seed) if split in res]
+
     def stat(self, split: str) -> tuple[float | None, float | None, int]:
         vals = self.values(split)
         if not vals:
@@ -89,7 +96,7 @@ class Cell:
 def _props_of(run_cfg: dict) -> dict:
     tac = run_cfg.get("tactile") or {}
     hyst = tac.get("hysteresis")
-    return {"camera": run_cfg.get("camera", "ego"), "tac_threshold": float(tac.get("threshold", 0.01)),
+    return {"protocol": int(run_cfg.get("protocol", 1)), "camera": run_cfg.get("camera", "ego"), "tac_threshold": float(tac.get("threshold", 0.01)),
             "tac_noise": float(tac.get("noise_std") or 0.0),
             "tac_hysteresis": [float(x) for x in hyst] if hyst else None, "mask": tac.get("mask")}
 
@@ -490,6 +497,113 @@ def figure3(records: list[RunRecord], path: str) -> str | None:
 
 
 # -- the report ----------------------------------------------------------------------------------------------------
+def main_setting(cell: Cell) -> bool:
+    """Whether `cell` is in the benchmark's main setting (protocol, camera, tactile model, default eval)."""
+    return cell.condition == "default" and all(
+        cell.props.get(k) == v or (isinstance(v, float) and cell.props.get(k) is not None
+                                   and math.isclose(cell.props[k], v)) for k, v in PROPERTY_DEFAULTS.items())
+
+
+def statistics_section(cells: list[Cell], out: str) -> tuple[list[str], list[str], list[str]]:
+    """Per grid variant: per task and method, mean ± std, IQM with a stratified-bootstrap 95 % interval and the
+    sampled-action mean; P(T > Base) per task and over tasks; performance profiles (`bench.stats`, rliable).
+    Returns (markdown lines, files written, notes); writes ``stats.json``, ``stats.csv``, ``profiles_*.png``."""
+    from . import stats
+
+    groups: dict[str, dict[str, dict[str, Cell]]] = {}
+    notes: list[str] = []
+    for c in cells:
+        if not main_setting(c) or "[" in c.label:
+            continue
+        groups.setdefault(c.variant, {}).setdefault(c.method, {})[c.task] = c
+    if not groups:
+        return [], [], []
+    md = ["## Statistics", "",
+          "Per cell: seeds, mean ± std (ddof=1) and the interquartile mean (IQM) of the per-seed success rates with "
+          "its stratified-bootstrap 95 % interval (rliable, 2,000 replicates), mean actions; the mean with sampled "
+          "actions beside it. Over tasks: the IQM of the (seeds × tasks) matrix. P(T > Base): the probability that "
+          "a T run beats a Base run on a random task (rliable), with its 95 % interval.", ""]
+    rows_csv, out_json, written = [], {}, []
+    pct = lambda v: f"{100 * v:.1f}"  # noqa: E731
+    for variant in sorted(groups):
+        methods = groups[variant]
+        vjson = out_json.setdefault(variant, {"cells": [], "improvement": []})
+        md += [f"### {'protocol default' if variant == 'default' else variant}", "",
+               "| task | method | seeds | seen mean ± std | seen IQM [95 % CI] | seen sampled | unseen mean ± std | "
+               "unseen IQM [95 % CI] | unseen sampled |", "|---|---|---|---|---|---|---|---|---|"]
+        for method in _method_order(methods):
+            for task, cell in sorted(methods[method].items()):
+                row = [TASK_TITLES.get(task, task), _display(method), str(len(cell.runs))]
+                entry = {"task": task, "method": method, "seeds": cell.seeds()}
+                for split in SPLITS:
+                    vals = [v for v in cell.scores(split) if v is not None]
+                    samp = [v for v in cell.scores(split, sampled=True) if v is not None]
+                    if not vals:
+                        row += ["-", "-", "-"]
+                        continue
+                    mean = float(np.mean(vals))
+                    std = float(np.std(vals, ddof=1)) if len(vals) > 1 else None
+                    q, lo, hi = stats.iqm_ci(np.array(vals)[:, None])
+                    row += [pct(mean) + ("" if std is None else f" ± {pct(std)}"), f"{pct(q)} [{pct(lo)}, {pct(hi)}]",
+                            pct(float(np.mean(samp))) if samp else "-"]
+                    entry[split] = {"mean": mean, "std": std, "iqm": q, "ci": [lo, hi], "scores": vals,
+                                    "sampled_mean": float(np.mean(samp)) if samp else None, "sampled_scores": samp}
+                    rows_csv.append([variant, task, method, split, len(vals), mean, "" if std is None else std,
+                                     q, lo, hi, entry[split]["sampled_mean"] if samp else ""])
+                vjson["cells"].append(entry)
+                md.append("| " + " | ".join(row) + " |")
+        md.append("")
+        if "t" in methods and "base" in methods:
+            tasks = sorted(set(methods["t"]) & set(methods["base"]))
+            md += ["| P(T > Base) | seeds (T / Base) | seen [95 % CI] | unseen [95 % CI] |", "|---|---|---|---|"]
+            for scope in tasks + (["over tasks"] if len(tasks) > 1 else []):
+                scope_tasks = tasks if scope == "over tasks" else [scope]
+                cells_t = [methods["t"][t] for t in scope_tasks]
+                cells_b = [methods["base"][t] for t in scope_tasks]
+                row = [TASK_TITLES.get(scope, scope), ""]
+                imp = {"scope": scope}
+                for split in SPLITS:
+                    st = {c.task: [v for v in c.scores(split) if v is not None] for c in cells_t}
+                    sb = {c.task: [v for v in c.scores(split) if v is not None] for c in cells_b}
+                    nt, nb = min(len(v) for v in st.values()), min(len(v) for v in sb.values())
+                    row[1] = f"{nt} / {nb}"
+                    if nt < 1 or nb < 1:
+                        row.append("-")
+                        continue
+                    x = stats.score_matrix(st, scope_tasks, nt)
+                    y = stats.score_matrix(sb, scope_tasks, nb)
+                    p_, lo, hi = stats.probability_of_improvement(x, y)
+                    row.append(f"{p_:.2f} [{lo:.2f}, {hi:.2f}]")
+                    imp[split] = {"p": p_, "ci": [lo, hi], "seeds": [nt, nb]}
+                    if scope == "over tasks":
+                        qt, qb = stats.iqm_ci(x), stats.iqm_ci(y)
+                        imp[split]["iqm_t"], imp[split]["iqm_base"] = qt, qb
+                vjson["improvement"].append(imp)
+                md.append("| " + " | ".join(row) + " |")
+            md.append("")
+        for split in SPLITS:
+            score_dict = {}
+            for method, by_task in methods.items():
+                tasks = sorted(by_task)
+                per = {t: [v for v in by_task[t].scores(split) if v is not None] for t in tasks}
+                n = min((len(v) for v in per.values()), default=0)
+                if n:
+                    score_dict[_display(method)] = stats.score_matrix(per, tasks, n)
+            if score_dict and sum(len(v) for v in score_dict.values()) > 1:
+                path = os.path.join(out, f"profiles_{variant}_{split}.png")
+                stats.performance_profiles(score_dict, path)
+                written.append(path)
+                md += [f"![performance profiles, {variant}, {split}](profiles_{variant}_{split}.png)", ""]
+    p = os.path.join(out, "stats.csv")
+    atomic_write_text(p, _csv(["variant", "task", "method", "split", "seeds", "mean", "std", "iqm", "ci_low",
+                               "ci_high", "sampled_mean"], rows_csv))
+    written.append(p)
+    p = os.path.join(out, "stats.json")
+    atomic_write_text(p, json.dumps(out_json, indent=1, sort_keys=True) + "\n")
+    written.append(p)
+    return md, written, notes
+
+
 def write_report(roots, out: str) -> list[str]:
     roots = [roots] if isinstance(roots, str) else list(roots)
     records, notes = find_runs(roots)
@@ -514,7 +628,15 @@ def write_report(roots, out: str) -> list[str]:
         p = os.path.join(out, f"{name}.csv")
         atomic_write_text(p, _csv(CSV_HEADER, t["csv"]))
         written.append(p)
-    all_notes = notes + cell_notes + table_notes
+    stats_md, stats_written, stats_notes = statistics_section(cells, out)
+    md += stats_md
+    written += stats_written
+    old = [r for r in records if r.props.get("protocol", 1) < PROPERTY_DEFAULTS["protocol"]]
+    if old:
+        stats_notes.append(f"{len(old)} run(s) were trained under protocol 1 (the mount follows the object, asymmetric "
+                           "critic, no original noise): they stay out of the tables of the benchmark protocol: "
+                           + ", ".join(r.path for r in old))
+    all_notes = notes + cell_notes + table_notes + stats_notes
     if unknown:
         all_notes.append(f"{len(unknown)} run(s) have no bench.json, so their code version is 'unknown' (evaluated "
                          "by a plain `vtdex eval`; their protocol is that eval's episodes): "

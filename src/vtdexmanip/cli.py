@@ -270,8 +270,14 @@ def cmd_eval(args) -> int:
                       seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object,
                       backend=args.backend, device=args.device, stochastic=args.stochastic,
                       array_backend=args.array_backend)
+    sampled = None
+    if not args.stochastic and not args.mean_only:  # sampled actions beside the mean action, as training sees them
+        sampled = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
+                           seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object,
+                           backend=args.backend, device=args.device, stochastic=True,
+                           array_backend=args.array_backend)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(result if sampled is None else {**result, "sampled": sampled}, indent=2))
         return 0
     from rich.console import Console
     from rich.table import Table
@@ -286,6 +292,11 @@ def cmd_eval(args) -> int:
         table.add_row(sp, "[b]all[/b]", f"[b]{100 * res['success_rate']:.1f}%[/b]", "")
     Console().print(table)
     print(f"written: {result['file']}")
+    if sampled is not None:
+        for sp, res in result["splits"].items():
+            print(f"{sp}: success {100 * res['success_rate']:.1f}% with the mean action (the benchmark's measure), "
+                  f"{100 * sampled['splits'][sp]['success_rate']:.1f}% with sampled actions (as in training)")
+        print(f"written: {sampled['file']}")
     return 0
 
 
@@ -546,6 +557,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--object", action="append", default=None, metavar="NAME|PATH[@SCALE]",
                    help="evaluate on these objects instead (reported as split 'objects'); repeatable")
     p.add_argument("--episodes", type=int, default=100, help="episodes per object")
+    p.add_argument("--mean-only", action="store_true",
+                   help="evaluate the mean action only (default: also sampled actions, printed side by side)")
     p.add_argument("--stochastic", action="store_true",
                    help="sample actions from the policy's Gaussian as in training (default: the mean action, "
                         "the benchmark's measure); written to eval_stochastic.json")

@@ -115,7 +115,7 @@ def test_shipped_grids_load_and_cpu_table2_fits_a_night():
 def _config(task="bottle_cap", method="base", seed=0, **run):
     return {"run": {"task": task, "method": method, "seed": seed, "preset": "quick", "num_envs": 8,
                     "iterations": 3, "tactile": {"threshold": 0.01, "noise_std": 0.0, "mask": None},
-                    "camera": "ego", "action_ema": 1.0, **run},
+                    "camera": "ego", "action_ema": 1.0, "protocol": 2, **run},
             "preset": {"num_envs": 8, "num_steps_per_env": 32, "iterations": 3}, "task_config": {"x": 1},
             "env": {"timestep": 1 / 120, "substeps": 2}}
 

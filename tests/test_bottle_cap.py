@@ -8,7 +8,9 @@ from vtdexmanip.tasks.bottle_cap import BottleCapTask, tip_height_term, velocity
 
 
 def make(n=4, **kw):
-    env = VTDexEnv(BottleCapTask(), EnvConfig(num_envs=n, nthread=1, **kw))
+    # the pad and gate physics below flex fingers onto the cap from the mount that follows the bottle
+    env = VTDexEnv(BottleCapTask(BottleCapTask.default_config().__class__(placement="object")),
+                   EnvConfig(num_envs=n, nthread=1, **kw))
     env.reset(seed=0)
     return env
 

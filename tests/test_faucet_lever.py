@@ -57,7 +57,8 @@ def test_every_object_compiles_to_one_layout(name):
     sizes = {(m.nbody, m.ngeom, m.njnt, m.nq, m.nv, m.nsensordata, m.nbvh) for m in env.object_models}
     assert len(sizes) == 1
     geom = "handle_hub" if name == "faucet" else "slider_main"
-    shapes = {tuple(m.geom(geom).size.round(6)) + tuple(m.body("rh/mount").pos.round(6)) for m in env.object_models}
+    shapes = {tuple(m.geom(geom).size.round(6)) + tuple(m.body("slider" if name == "lever" else "handle").pos.round(6))
+              for m in env.object_models}
     assert len(shapes) == 15
     assert all(np.isfinite(m.body_subtreemass).all() for m in env.object_models)
 
@@ -123,9 +124,12 @@ def test_lever_joint_and_mass():
         assert j.range[1] > 0.17
 
 
+@pytest.mark.parametrize("placement, reach", [("object", (0.09, 0.08)), ("task", (0.11, 0.10))])
 @pytest.mark.parametrize("name", list(TASKS))
-def test_hand_sits_over_each_object(name):
-    task = TASKS[name]()
+def test_hand_sits_over_each_object(name, placement, reach):
+    """The fingertips start above the part and within reach of it; with the task's mount (the hand must find
+    the part) up to 11 cm above and 10 cm beside it."""
+    task = TASKS[name](TASKS[name].default_config().__class__(placement=placement))
     env = VTDexEnv(task, EnvConfig(num_envs=15, objects=tuple(all_names(task)), nthread=1, reset_noise=False))
     env.reset(seed=0)
     mocap = env.mocap_ids["rh/"]
@@ -133,8 +137,8 @@ def test_hand_sits_over_each_object(name):
         np.testing.assert_allclose(env.sim.mocap_pos[i, mocap], env.object_models[i].body("rh/mount").pos)
         point = task.grip_position(env)[i] if name == "faucet" else task.handle_position(env)[i]
         tips = env.tip_positions()[i, :4]  # the four fingers
-        assert np.all(tips[:, 2] > point[2]) and np.all(tips[:, 2] - point[2] < 0.09)
-        assert np.min(np.linalg.norm(tips[:, :2] - point[:2], axis=1)) < 0.08
+        assert np.all(tips[:, 2] > point[2]) and np.all(tips[:, 2] - point[2] < reach[0])
+        assert np.min(np.linalg.norm(tips[:, :2] - point[:2], axis=1)) < reach[1]
 
 
 # -- stability --------------------------------------------------------------------------------------

@@ -38,8 +38,8 @@ def test_a_new_run_starts_from_the_source_policy_on_its_own_objects(tmp_path, ti
     moved = [k for k, v in state["alg"]["actor_state_dict"].items()
              if v.dtype.is_floating_point and not torch.equal(v, source[k])]
     assert moved  # one PPO update on top of the source
-    # a fresh run from scratch differs from the source by far more than one update does
-    assert _train("--iterations", "1", "--object", "juice_1l", "--out", str(tmp_path / "fresh")) == 0
+    # a fresh run from scratch (another seed: another init) differs from the source by far more than one update does
+    assert _train("--iterations", "1", "--seed", "1", "--object", "juice_1l", "--out", str(tmp_path / "fresh")) == 0
     fresh = load_checkpoint(str(tmp_path / "fresh"))["alg"]["actor_state_dict"]
     key = next(k for k in source if k.endswith("weight"))
     assert (state["alg"]["actor_state_dict"][key] - source[key]).abs().max() < (fresh[key] - source[key]).abs().max()

@@ -70,7 +70,7 @@ def test_eval_both_splits_builds_no_trainer_and_encoders_once(tmp_path, tiny, mo
     monkeypatch.setattr(encoders.FeaturePipeline, "__init__", lambda self, *a, **k: (built.append(1), init(self, *a, **k))[1])
     monkeypatch.setattr(bottle_cap.BottleCapTask, "default_config",
                         classmethod(lambda cls: bottle_cap.BottleCapConfig(episode_length=10)))
-    assert main(["eval", str(run), "--split", "both", "--episodes", "1", "--json"]) == 0
+    assert main(["eval", str(run), "--split", "both", "--episodes", "1", "--mean-only", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)  # stdout holds the JSON only
     assert set(result["splits"]) == {"seen", "unseen"} and len(built) == 1
     assert result["tactile"] == TactileConfig().to_dict()
@@ -173,4 +173,9 @@ def test_bench_evaluation_conditions_override_the_runs_tactile_config(tmp_path, 
     assert out["conditions"]["noisy"]["tactile"] == {"threshold": 0.01, "noise_std": 0.1, "hysteresis": (0.1, 0.2),
                                                      "mask": None}
     assert (run / "eval_hysteresis=(0.1,0.2)_noise_std=0.1_threshold=0.01.json").exists()
+    with pytest.raises(ValueError, match="protocol: the run has 1, the grid asks 2"):
+        check_resumable(spec)  # a grid of today's protocol never adopts a protocol 1 run
+    cfg = json.loads((run / "config.json").read_text())
+    cfg["run"].update(protocol=2, asymmetric=False)
+    (run / "config.json").write_text(json.dumps(cfg))
     check_resumable(spec)  # the run's TactileConfig is compared field by field: no complaint

@@ -87,7 +87,8 @@ def test_benchmark_style_urdf_bottle(tmp_path):
     cap_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == task.cap_body and m.geom_contype[g]]
     assert cap_geoms and all(m.geom_friction[g][0] == task.config.cap_friction for g in cap_geoms)
     # hand height and the fingertip target come from the file's cap
-    np.testing.assert_allclose(task.cap_center_z, 0.6 + 0.159, atol=1e-6)
+    # the task's mount: the bottle stands so that its cap's top is at cap_top_height (16 cm), its centre 7 mm below
+    np.testing.assert_allclose(task.cap_center_z, 0.6 + 0.16 - (0.166 - 0.159), atol=1e-6)
     builtin = make(["water_500ml"])  # same cap top (16.6 cm): the same hand height
     np.testing.assert_allclose(m.body("rh/mount").pos, builtin.model.body("rh/mount").pos, atol=1e-6)
     theta = turn_with_torque(env)

@@ -41,10 +41,12 @@ class RolloutResult:
     env_steps_per_s: float
 
 
-def _env(task: str, split: str, num_envs: int, seed: int, action_ema: float = 1.0, objects=None, nthread: int = 0):
+def _env(task: str, split: str, num_envs: int, seed: int, action_ema: float = 1.0, objects=None, nthread: int = 0,
+         task_set: dict | None = None):
     from .rl.train import make_env
 
-    return make_env(task, num_envs, seed, split, nthread=nthread, objects=objects, action_ema=action_ema)
+    return make_env(task, num_envs, seed, split, nthread=nthread, objects=objects, action_ema=action_ema,
+                    task_set=task_set)
 
 
 def envs_for(n_objects: int, episodes: int, cap: int = 64) -> int:
@@ -229,9 +231,10 @@ def search_motion(task: str, obj: str, population: int = 32, generations: int = 
 
 
 def replay_motion(task: str, split: str, obj: str, motion: "Motion | KeyframeMotion", episodes: int, seed: int,
-                  nthread: int = 0) -> RolloutResult:
-    """Replay `motion` in `episodes` envs from fresh noisy resets; the first episode of every env counts."""
-    env = _env(task, split, episodes, seed, objects=(obj,), nthread=nthread)
+                  nthread: int = 0, task_set: dict | None = None) -> RolloutResult:
+    """Replay `motion` in `episodes` envs from fresh noisy resets; the first episode of every env counts.
+    `task_set`: task config overrides, e.g. ``{"placement": "object"}`` for motions found under that mount."""
+    env = _env(task, split, episodes, seed, objects=(obj,), nthread=nthread, task_set=task_set)
     env.reset(seed=seed)
     done = np.zeros(episodes, bool)
     succ = np.zeros(episodes)

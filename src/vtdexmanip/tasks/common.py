@@ -93,8 +93,8 @@ def shift_new_bodies(spec: mujoco.MjSpec, before: set[str], shift, stand_body: s
                      stand_radius: float = 0.02) -> None:
     """Move the top-level bodies added to `spec` since `before` (their names) by `shift` (x, y, z; m). With a
     `stand_body` (a static body among them whose origin stands on the table) a raised object gets a stand:
-    a cylinder of `stand_radius` from the table to the body's origin; it is an inert hidden slot when the
-    object is not raised, so that every object of a task keeps one model layout."""
+    a cylinder of `stand_radius` from the table to the body's origin, visual only; it is an invisible slot
+    when the object is not raised, so that every object of a task keeps one model layout."""
     from ..sim import scene
 
     shift = np.asarray(shift, dtype=float)
@@ -104,12 +104,15 @@ def shift_new_bodies(spec: mujoco.MjSpec, before: set[str], shift, stand_body: s
     if stand_body is None:
         return
     body = spec.body(stand_body)
-    geom = body.add_geom(name="object_stand", type=mujoco.mjtGeom.mjGEOM_CYLINDER, rgba=[0.45, 0.45, 0.45, 1])
+    # visual only (no contacts, no mass), so that raised and unraised objects keep one collision structure
+    geom = body.add_geom(name="object_stand", type=mujoco.mjtGeom.mjGEOM_CYLINDER, rgba=[0.45, 0.45, 0.45, 1],
+                         contype=0, conaffinity=0, mass=0.0, density=0.0, size=[stand_radius, 0.0005, 0])
     if shift[2] > 1e-4:
         geom.size = [stand_radius, shift[2] / 2, 0]
         geom.pos = [0, 0, -shift[2] / 2]
     else:
-        scene.hide_geom(geom)
+        geom.rgba = [0, 0, 0, 0]
+        geom.group = scene.HIDDEN_GROUP
 
 
 def top_level_bodies(spec: mujoco.MjSpec) -> set[str]:

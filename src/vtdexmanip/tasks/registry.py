@@ -104,6 +104,13 @@ def task_config_with(name: str, overrides: dict):
                 values[key] = type(default)(float(value)) if isinstance(default, float) else int(value)
             elif isinstance(default, str):
                 values[key] = str(value)
+            elif isinstance(default, tuple) and all(isinstance(v, (int, float)) for v in default):
+                items = value.split(",") if isinstance(value, str) else list(value)
+                if len(items) != len(default):
+                    raise ValueError
+                values[key] = tuple(float(v) for v in items)
+                if not all(math.isfinite(v) for v in values[key]):
+                    raise ValueError
             else:
                 raise TypeError
         except (TypeError, ValueError):

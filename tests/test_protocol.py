@@ -93,6 +93,8 @@ def test_protocol_one_runs_keep_their_settings():
     old = run_config_from_dict({"task": "lever", "method": "t", "seed": 3})
     assert old.protocol == 1 and old.asymmetric is True and not old.noise_on()
     assert old.task_overrides() == {"placement": "object"}
+    assert run_config_from_dict({"task": "faucet", "method": "t"}).task_overrides() == {
+        "placement": "object", "handle_damping": 0.5}
     assert old.resolved_preset().exploration == "rsl"
     old_bc = run_config_from_dict({"task": "bottle_cap", "method": "t", "task_set": {"placement": "task"}})
     assert old_bc.task_overrides() == {"placement": "task"} and old_bc.env_dr() is None

@@ -36,8 +36,10 @@ ORIGINAL_NOISE = {"proprio_noise": 0.002, "proprio_correlated": 0.001, "action_n
 """The original's noise as a `sim2real.randomization.DRConfig`: proprioception sigma 0.002 + correlated 0.001,
 actions 0.05 + correlated 0.015, ramped over 40,000 steps; no tactile or physics randomization."""
 
-PLACEMENT_TASKS = ("bottle_cap", "faucet", "lever")
-"""Tasks with a `placement` option (tasks/common.py `PLACEMENTS`); protocol 1 runs use placement "object"."""
+PROTOCOL1_TASK_SET = {"bottle_cap": {"placement": "object"}, "lever": {"placement": "object"},
+                      "faucet": {"placement": "object", "handle_damping": 0.5}}
+"""The task config of protocol 1 runs where it differs from today's defaults: the mount that follows the object
+(tasks/common.py `PLACEMENTS`), and the faucet hinge damping of that layout (docs/deviations.md 39)."""
 
 
 @dataclass
@@ -253,11 +255,11 @@ class RunConfig:
         return dict(ORIGINAL_NOISE) if self.noise_on() else None
 
     def task_overrides(self) -> dict:
-        """The task config overrides the run's env is built with: `task_set`, plus placement "object" for
-        protocol 1 runs of the placement tasks (unless `task_set` names a placement)."""
+        """The task config overrides the run's env is built with: `task_set`, on top of `PROTOCOL1_TASK_SET` for
+        protocol 1 runs."""
         out = dict(self.task_set)
-        if self.protocol < 2 and self.task in PLACEMENT_TASKS and "placement" not in out:
-            out["placement"] = "object"
+        if self.protocol < 2:
+            out = {**PROTOCOL1_TASK_SET.get(self.task, {}), **out}
         return out
 
     def resolved_image_size(self) -> int:

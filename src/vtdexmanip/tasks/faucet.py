@@ -44,9 +44,10 @@ class FaucetConfig:
     velocity_clip: float = 10.0
     success_angle: float = 6.0
     terminate_angle: float = 6.15
-    handle_damping: float = 0.5
+    handle_damping: float = 0.75
     """Viscous hinge damping (N m s/rad). The original's 0.1 sits on a DOF without a drive; in our contact
-    model, random finger jitter then walks the handle past 6 rad in 30-50 % of episodes (deviations)."""
+    model, random finger jitter then walks the handle past 6 rad in 30-50 % of episodes, and with the task's
+    mount 0.5 still lets it in 12 / 6 % (seen / unseen): 0.75 gives 0 % (deviations 39; protocol 1 runs: 0.5)."""
     handle_frictionloss: float = 0.5
     """Dry friction of the hinge (N m); the original's PhysX DOF friction 0.5 taken as MuJoCo frictionloss."""
     frictionloss_solimp: tuple[float, float, float, float, float] = (0.999, 0.999, 0.001, 0.5, 2.0)

@@ -1,6 +1,6 @@
 # The touch pilot: does touch help once the hand must find the object? Base and T on BottleCap and Lever,
-# 5 seeds, under the task's mount (protocol 2, the default) and under the mount that follows the object
-# (placement "object", the layout before protocol 2); everything else is protocol 2.
+# 5 seeds, under the task's mount (protocol 2, the default). grids/pilot_touch_object.yaml is the same grid
+# under the mount that follows the object (placement "object", the layout before protocol 2).
 # Budget per run: 366 PPO iterations x 128 envs x 32 steps = 1.50M env steps; then 100 episodes per split,
 # mean and sampled actions. Two runs side by side (one CPU each) on the 2-core development machine.
 #   vtdex bench grids/pilot_touch.yaml --dry-run
@@ -15,8 +15,7 @@ seeds: [0, 1, 2, 3, 4]
 train: {preset: quick, num_envs: 128, iterations: 366, checkpoint_minutes: 5}
 variants:
   - {name: task_mount}
-  - {name: object_mount, train: {task_set: {placement: object}}}
 eval: {episodes: 100, splits: [seen, unseen], num_envs: 50}
 resources: {cpus: 1}
 max_retries: 3
-estimate: {env_steps_per_s: 1500, eval_steps_per_s: 3000}
+estimate: {env_steps_per_s: 1800, eval_steps_per_s: 3000}

@@ -88,6 +88,16 @@ def test_cli_reports_a_bad_grid_without_a_traceback(tmp_path, capsys):
     assert "no Ray cluster answers at 127.0.0.1:1" in capsys.readouterr().err
 
 
+def test_cli_names_a_binary_grid_file(tmp_path, capsys):
+    png = tmp_path / "figure.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    assert main(["bench", str(png), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert f"vtdex bench: error: {png}: not a text file (byte 0x89 at offset 0 is not UTF-8); a grid file is a " \
+           "YAML text file" in err
+    assert "codec" not in err and len(err.strip().splitlines()) == 1
+
+
 def test_dry_run_lists_runs_and_cost(tmp_path):
     lines: list[str] = []
     info = dry_run(load_grid(_grid(tmp_path)), None, 2, log=lines.append)

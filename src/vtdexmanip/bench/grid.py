@@ -278,11 +278,17 @@ def load_grid(path: str, out: str | None = None, train: dict | None = None) -> G
 
     if not os.path.isfile(path):
         raise FileNotFoundError(f"grid file {path} not found (the shipped grids are in grids/*.yaml)")
-    with open(path) as fh:
-        try:
-            data = yaml.safe_load(fh)
-        except yaml.YAMLError as err:
-            raise GridError(f"{path}: not valid YAML: {err}") from None
+    with open(path, "rb") as fh:
+        raw = fh.read()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise GridError(f"{path}: not a text file (byte 0x{raw[err.start]:02x} at offset {err.start} is not UTF-8); "
+                        "a grid file is a YAML text file with tasks, methods, seeds, ... (see grids/*.yaml)") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise GridError(f"{path}: not valid YAML: {err}") from None
     if not isinstance(data, dict):
         raise GridError(f"{path}: a grid file is a mapping with tasks, methods, seeds, ... (see grids/*.yaml)")
     _check_keys("the grid", data, TOP_KEYS, path)

@@ -56,6 +56,7 @@ def test_every_object_compiles_to_one_layout(name):
     env = VTDexEnv(task, EnvConfig(num_envs=15, objects=tuple(seen + unseen), nthread=1))
     sizes = {(m.nbody, m.ngeom, m.njnt, m.nq, m.nv, m.nsensordata, m.nbvh) for m in env.object_models}
     assert len(sizes) == 1
+    assert len(env.sim.groups) == 1  # one mujoco.batch.Batch for all of them
     geom = "handle_hub" if name == "faucet" else "slider_main"
     shapes = {tuple(m.geom(geom).size.round(6)) + tuple(m.body("slider" if name == "lever" else "handle").pos.round(6))
               for m in env.object_models}

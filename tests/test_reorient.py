@@ -51,6 +51,7 @@ def test_every_object_compiles_to_one_layout(cls):
     env = VTDexEnv(task, EnvConfig(num_envs=15, objects=tuple(names), nthread=1))
     sizes = {(m.nbody, m.ngeom, m.njnt, m.nq, m.nv, m.nC) for m in env.object_models}
     assert len(sizes) == 1
+    assert len(env.sim.groups) == 1  # one mujoco.batch.Batch for all of them
     masses = [float(m.body("object").mass[0]) for m in env.object_models]
     np.testing.assert_allclose(masses, [o.mass for o in env.objects])
     assert env.privileged_dim == 18 and env.num_actions == 20

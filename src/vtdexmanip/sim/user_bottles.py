@@ -26,7 +26,8 @@ see body `cap`.
 Errors (`ValueError`, naming the file and what is missing): a mesh instead of an articulated file,
 no or several movable joints, a prismatic / ball / free joint, several root links or top-level
 bodies, a cap or bottle without geometry, a cap that is not at an end of the bottle along the
-axis or lies below part of the bottle, missing mesh files, sizes outside 5 mm - 0.5 m.
+axis or lies below part of the bottle, a cap centred off the joint axis (further than 20 % of its radius, at
+least 3 mm: it would swing round the axis), missing mesh files, sizes outside 5 mm - 0.5 m.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ from .user_objects import (MESH_EXTENSIONS, MJCF_EXTENSIONS, URDF_EXTENSIONS, _c
 BOTTLE_EXTENSIONS = MJCF_EXTENSIONS + URDF_EXTENSIONS
 MAX_CAP_BELOW_TOP = 0.005  # m the bottle may rise above the cap's top (a thread edge, a rim)
 MARK_RGBA = (1.0, 1.0, 1.0, 1.0)
+MAX_CAP_AXIS_OFFSET = 0.2  # of the cap's radius: how far the cap's centre may lie from the joint axis
+MIN_CAP_AXIS_LIMIT = 0.003  # m, the smallest such limit (small caps, modelling slack)
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,13 @@ def load_user_bottle(path: str, scale: float | None = None) -> UserBottle:
         raise ValueError(f"user bottle {path}: the bottle rises {1000 * (bottle_top - cap_top):.0f} mm above the top "
                          f"of its cap ({what} {cap_name!r}); the hand is placed above the cap, so the cap must be "
                          "the top of the bottle")
+    offset, limit = cap_axis_offset(cap_pts)
+    if offset > limit:
+        raise ValueError(f"user bottle {path}: the cap ({what} {cap_name!r}) is centred {1000 * offset:.1f} mm from "
+                         f"the axis of joint {joint_name!r} (at most {1000 * limit:.1f} mm: "
+                         f"{100 * MAX_CAP_AXIS_OFFSET:.0f} % of the cap's radius, at least "
+                         f"{1000 * MIN_CAP_AXIS_LIMIT:.0f} mm); the cap would swing round the axis instead of "
+                         "turning in place: put the joint's origin on the cap's centre line")
     if cap_radius < 0.002:
         raise ValueError(f"user bottle {path}: the cap's radius about the joint axis is {1000 * cap_radius:.1f} mm; "
                          "is the joint's axis through the cap?")
@@ -182,6 +192,17 @@ def load_user_bottle(path: str, scale: float | None = None) -> UserBottle:
                       cap_radius=cap_radius, cap_bottom=cap_bottom, cap_top=cap_top, bottle_top=bottle_top,
                       cap_mass=cap_mass, tilt=tilt, place_pos=_t(shift), place_quat=_t(rot_q), cap_body=cap_name,
                       cap_joint=joint_name, mark_pos=_t(mark[0]), mark_quat=_t(mark[1]))
+
+
+def cap_axis_offset(cap_pts: np.ndarray) -> tuple[float, float]:
+    """(distance of the cap's centre from the joint axis, the most the check allows), in m: `cap_pts` are
+    points of the cap's geometry with the axis along z through the origin; the centre is the middle of their
+    bounding box across the axis, the limit `MAX_CAP_AXIS_OFFSET` of the cap's radius about that centre
+    (at least `MIN_CAP_AXIS_LIMIT`)."""
+    xy = cap_pts[:, :2]
+    centre = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
+    own_radius = float(np.linalg.norm(xy - centre, axis=1).max())
+    return float(np.linalg.norm(centre)), max(MIN_CAP_AXIS_LIMIT, MAX_CAP_AXIS_OFFSET * own_radius)
 
 
 def bottle_spec(path: str, scale: float) -> tuple[mujoco.MjSpec, str, str]:

@@ -31,14 +31,19 @@ their bounding-box centre, so the object's body origin is the middle of its boun
 an MJCF fragment is shifted the same way when it is attached. Without an explicit mass, a mesh
 gets the mass of its enclosed volume at `DEFAULT_DENSITY` and a fragment keeps its own masses.
 
-Batching: a user object's model differs in layout from a task's procedural objects and from
-other meshes (MuJoCo's data holds bounding-volume nodes of every mesh, whose number depends on
-the face count), so an env runs one user file, in as many simulations as wanted; mixing it with
-other objects in one env fails in `mujoco.batch.Batch.set_models`.
+Batching: user meshes mix in one env with one another (``--object a.obj --object b.obj``), and bottles
+with bottles of as many links and meshes. Their models differ in MjData's layout (it holds the
+bounding-volume nodes of every mesh, whose number depends on the face count), so the cpu back end
+steps each layout group in a `mujoco.batch.Batch` of its own (`sim.batch.layout_groups`). A user object
+and a task's procedural objects differ in their geoms too: those run in separate envs.
+
+Names. An object is named after its file's stem; where two objects of one env share a stem
+(``decomposed.obj`` in two folders), `distinct_names` adds the parent folders that tell them apart.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -147,6 +152,44 @@ def with_scale(spec: str, scale: float) -> str:
     if not is_user_object_spec(spec) or split_object_spec(spec)[1] is not None:
         return spec
     return f"{spec}@{scale:g}"
+
+
+def distinct_names(objects: list) -> list:
+    """`objects` with every name unique, for tables and logs. A user object (one with a ``path``: mesh,
+    fragment, URDF or bottle) whose name (its file stem) another object also has is named after the fewest
+    parent folders that tell the different files apart (``003_cracker_box/decomposed``), then also by its
+    scale where one file comes at several (``fruit/apple@0.04``), and last by a number (``fruit/apple#2``,
+    the same file twice). Built-in names and names that are unique already stay as they are."""
+    names = [o.name for o in objects]
+    if len(set(names)) == len(names):
+        return list(objects)
+    is_user = [hasattr(o, "path") for o in objects]
+    new = list(names)
+    for name in {n for n in names if names.count(n) > 1}:
+        members = [i for i, n in enumerate(names) if n == name and is_user[i]]
+        if not members:
+            continue
+        folders = {i: [p for p in os.path.dirname(os.path.abspath(objects[i].path)).split(os.sep) if p]
+                   for i in members}
+        files = len({os.path.abspath(objects[i].path) for i in members})
+
+        def labels(depth: int) -> dict[int, str]:
+            return {i: "/".join(folders[i][max(0, len(folders[i]) - depth):] + [name]) for i in members}
+
+        depth, deepest = 1, max(len(f) for f in folders.values())
+        while depth < deepest and len(set(labels(depth).values())) < files:
+            depth += 1
+        label = labels(depth)
+        for i in members:
+            same = [j for j in members if label[j] == label[i]]
+            new[i] = label[i] + (f"@{objects[i].scale:g}" if len({objects[j].scale for j in same}) > 1 else "")
+    counts: dict[str, int] = {}
+    numbered = list(new)
+    for i, n in enumerate(new):  # what still clashes (the same file at the same scale twice): a number
+        if is_user[i] and new.count(n) > 1:
+            counts[n] = counts.get(n, 0) + 1
+            numbered[i] = f"{n}#{counts[n]}"
+    return [dataclasses.replace(o, name=n) if n != o.name else o for o, n in zip(objects, numbered)]
 
 
 def resolve_object_specs(objects) -> tuple[str, ...] | None:

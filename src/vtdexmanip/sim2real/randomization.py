@@ -141,7 +141,7 @@ class RandomizedEnv(VTDexEnv):
         self._color_geoms = _object_geoms(m)
         self.object_rgba = np.tile(m.geom_rgba[self._color_geoms][None], (n, 1, 1)) if len(self._color_geoms) \
             else np.zeros((n, 0, 4))
-        self.sim.batch.set_models(self.env_models)
+        self.sim.set_models(self.env_models)
         if self.renderer is not None and self.dr.object_colors:
             self.renderer.env_geom_rgba = (self._color_geoms, self.object_rgba)
 
@@ -195,7 +195,7 @@ class RandomizedEnv(VTDexEnv):
             self.object_rgba[ids, :, :3] = r.uniform(0.0, 1.0, size=(n, len(self._color_geoms), 3))
         for i in ids:
             self._apply(int(i))
-        self.sim.batch.set_models(self.env_models)
+        self.sim.set_models(self.env_models)
 
     def _apply(self, i: int) -> None:
         m, base, f = self.env_models[i], self._base[i], {k: v[i] for k, v in self.factors.items()}
@@ -242,5 +242,5 @@ class RandomizedEnv(VTDexEnv):
         self.object_rgba[:] = dr["object_rgba"]
         for i in range(self.num_envs):
             self._apply(i)
-        self.sim.batch.set_models(self.env_models)
+        self.sim.set_models(self.env_models)
         super().set_state(state)

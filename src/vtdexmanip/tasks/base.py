@@ -28,6 +28,7 @@ from gymnasium.vector.utils import batch_space
 
 from ..sim.backend import make_sim
 from ..sim.hand import NUM_PADS, hand_names
+from ..sim.user_objects import distinct_names
 from ..tactile import TactileConfig, TactileModel
 from ..xp import float_array, namespace
 
@@ -187,17 +188,22 @@ class Task:
 
 
 _LAYOUT_FIELDS = ("nq", "nv", "nu", "nbody", "ngeom", "nsite", "nsensordata", "nmocap", "njnt", "ntendon")
+"""Model sizes every object of one env shares: the task and env read joint, site, sensor and geom addresses from
+the first object's model. (Sizes only MjData's memory depends on, such as the mesh BVH nodes of user meshes,
+may differ: the cpu back end runs each layout group in a batch of its own, `sim.batch.layout_groups`.)"""
 
 
 def _check_same_layout(models, objects, task_name: str) -> None:
-    """One batch can run different objects only if their models share MjData's layout."""
+    """One env can run different objects only if their models share the structure in `_LAYOUT_FIELDS`."""
     ref = models[0]
     for m, obj in zip(models[1:], objects[1:]):
         diff = [f for f in _LAYOUT_FIELDS if getattr(m, f) != getattr(ref, f)]
         if diff:
             raise ValueError(f"{task_name}: objects {objects[0].name!r} and {obj.name!r} compile to different model "
-                             f"layouts ({', '.join(f'{f} {getattr(ref, f)} vs {getattr(m, f)}' for f in diff)}); "
-                             "one env can mix only objects of one family: run a user object in an env of its own")
+                             f"structures ({', '.join(f'{f} {getattr(ref, f)} vs {getattr(m, f)}' for f in diff)}); "
+                             "one env mixes only objects with as many bodies, joints, geoms, sites and sensors "
+                             "(built-in objects with built-in ones, user meshes with user meshes, bottles with "
+                             "bottles of as many links and meshes): train these objects in separate runs")
 
 
 def is_user_object_path(name: str) -> bool:
@@ -259,7 +265,8 @@ class VTDexEnv(VectorEnv):
                 raise ValueError(f"unknown {task.name} object(s) {unknown}; known: {sorted(by_name)} "
                                  "or a path (PATH or PATH@SCALE) to an .obj / .stl mesh, an .xml MJCF fragment or a .urdf")
             objects = [by_name[n] if n in by_name else task.user_object(n) for n in cfg.objects]
-        self.objects = objects
+        self.objects = distinct_names(objects)  # two files with one stem get their folders in their names
+        objects = self.objects
         self.object_index = np.arange(self.num_envs) % len(objects)
         self.object_models = [task.build_spec(o, cfg).compile() for o in objects]
         _check_same_layout(self.object_models, objects, task.name)

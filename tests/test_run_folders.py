@@ -216,3 +216,91 @@ def test_kill_9_then_resume_continues_and_logs_plain_lines(tmp_path):
     assert after[:saved] == before[:saved]  # only the iterations after the checkpoint were lost and redone
     assert f"iteration {saved + 1}/{saved + 2} | env steps {(saved + 1) * 256} |" in resumed.stdout
     assert load_checkpoint(str(run))["iteration"] == saved + 2
+
+
+def test_resume_refuses_every_stored_option_that_contradicts_the_run(tmp_path, tiny, capsys):
+    from test_user_runs import write_sphere_obj
+
+    mesh = write_sphere_obj(tmp_path / "plum.obj", 0.5)
+    other = write_sphere_obj(tmp_path / "fig.obj", 0.5)
+    run = tmp_path / "run"
+    assert main(_train_args(run, "--task", "table_reorient", "--object", mesh + "@0.04", "--iterations", "1")) == 0
+    stored = f"['{mesh}@0.04']"
+    cases = [
+        (["--object", other], f"--object {other} contradicts the run's objects {stored}"),
+        (["--object", mesh + "@0.04", "--object", other],
+         f"--object {mesh}@0.04 --object {other} contradicts the run's objects {stored}"),
+        (["--object", mesh, "--object-scale", "2"], f"--object {mesh}@2 contradicts the run's objects {stored}"),
+        (["--object-scale", "2"], f"--object-scale cannot change a resumed run: {run} keeps the objects of its "
+                                  f"config.json ({mesh}@0.04); leave --object-scale out when resuming, or start a new "
+                                  "run with --object PATH --object-scale S"),
+        (["--tac-noise", "0.1"], "--tac-noise 0.1 contradicts the run's tactile noise_std 0.0"),
+        (["--tac-threshold", "0.5"], "--tac-threshold 0.5 contradicts the run's tactile threshold 0.01"),
+        (["--tac-hysteresis", "0.01", "0.02"], "--tac-hysteresis 0.01 0.02 contradicts the run's tactile hysteresis None"),
+        (["--mask", "tac"], "--mask tac contradicts the run's tactile mask None"),
+        (["--camera", "third"], "--camera third contradicts the run's camera 'ego'"),
+        (["--image-size", "64"], "--image-size 64 contradicts the run's image_size None"),
+        (["--asymmetric"], "--asymmetric contradicts the run's asymmetric False"),
+        (["--original-noise", "off"], "--original-noise off contradicts the run's original noise (on)"),
+        (["--no-privileged"], "--no-privileged contradicts the run's privileged True"),
+        (["--actor-privileged"], "--actor-privileged contradicts the run's actor_privileged False"),
+        (["--action-ema", "0.5"], "--action-ema 0.5 contradicts the run's action_ema 1.0"),
+        (["--bf16"], "--bf16 contradicts the run's bf16 False"),
+        (["--random-weights"], "--random-weights contradicts the run's random_weights False"),
+        (["--weights", "vt_mae=enc.pt"], "--weights vt_mae=enc.pt contradicts the run's weights {}"),
+        (["--backend", "warp"], "--backend warp contradicts the run's backend 'cpu'"),
+    ]
+    for extra, message in cases:
+        assert main(["train", "--resume", str(run), "--iterations", "2", "--quiet", *extra]) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, (extra, err)
+        assert ("give them to `vtdex eval" in err) == extra[0].startswith(("--tac", "--mask")), extra
+    assert [r["iteration"] for r in _history(run)] == [1] and not (run / "eval.json").exists()
+    # the run's own values are fine; threads and the device are how it goes on, and they apply
+    assert main(["train", "--resume", str(run), "--iterations", "2", "--quiet", "--object", mesh + "@0.04",
+                 "--tac-noise", "0", "--tac-threshold", "0.01", "--camera", "ego", "--action-ema", "1",
+                 "--symmetric", "--original-noise", "on",
+                 "--threads", "1", "--torch-threads", "1", "--render-workers", "0", "--device", "cpu"]) == 0
+    assert [r["iteration"] for r in _history(run)] == [1, 2]
+    saved = json.loads((run / "config.json").read_text())["run"]
+    assert (saved["nthread"], saved["torch_threads"], saved["device"]) == (1, 1, "cpu")
+    trainer = train(RunConfig(iterations=3), resume=str(run), quiet=True, explicit={"nthread": 2})
+    assert trainer.config.nthread == 2 and trainer.env.sim.nthread == 2 and trainer.iteration == 3
+
+
+def test_a_refused_train_leaves_no_folder_behind(tmp_path, tiny, capsys):
+    from test_user_bottles import BENCHMARK_URDF, write_bottle
+    from test_user_objects import QUADS, write_obj
+
+    open_mesh = write_obj(tmp_path / "open.obj", quads=QUADS[:-1])
+    good = write_obj(tmp_path / "cube.obj")
+    (tmp_path / "fixed").mkdir()
+    fixed = write_bottle(tmp_path / "fixed", BENCHMARK_URDF.replace('type="revolute"', 'type="fixed"'))
+    (tmp_path / "mine").mkdir()
+    bottle = write_bottle(tmp_path / "mine")
+    cases = [(["--task", "table_reorient", "--object", open_mesh], "is not closed"),
+             (["--task", "table_reorient", "--object", good + "@1000"], "after scale 1000"),
+             (["--task", "bottle_cap", "--object", fixed], "no revolute cap joint"),
+             # refused while the env is built: a user bottle and a built-in one have other geoms
+             (["--task", "bottle_cap", "--object", bottle, "--object", "water_500ml"], "different model structures")]
+    for extra, message in cases:
+        run = tmp_path / "new" / "deeper" / "run"
+        assert main(["train", "--out", str(run), "--num-envs", "2", "--threads", "1", "--quiet", *extra]) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and err.startswith("vtdex train: error: "), (extra, err)
+        assert not (tmp_path / "new").exists(), extra
+    # a folder that was there before stays, with what it holds, and gets no checkpoints/
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "README.txt").write_text("my notes")
+    assert main(["train", "--out", str(mine), "--task", "bottle_cap", "--object", bottle, "--object", "water_500ml",
+                 "--quiet"]) == 2
+    assert sorted(p.name for p in mine.iterdir()) == ["README.txt"]
+    # --overwrite of a run with a refused new one: the previous run stays where it was
+    run = tmp_path / "run"
+    train(_cfg(run, 1, task="bottle_cap"), quiet=True)
+    before = (run / "history.jsonl").read_bytes()
+    assert main(["train", "--out", str(run), "--overwrite", "--task", "bottle_cap", "--object", bottle, "--object",
+                 "water_500ml", "--quiet"]) == 2
+    assert "moved the previous run back to" in capsys.readouterr().err
+    assert (run / "history.jsonl").read_bytes() == before and not list(tmp_path.glob("run.old-*"))

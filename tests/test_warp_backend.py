@@ -55,7 +55,9 @@ def test_cli_backend_options():
 
     args = build_parser().parse_args(["train", "--backend", "warp", "--device", "cpu"])
     assert (args.backend, args.device) == ("warp", "cpu")
-    assert build_parser().parse_args(["train"]).backend == "cpu"
+    # train: None when not given (a resumed run keeps its own back end), a new run's default is cpu
+    assert build_parser().parse_args(["train"]).backend is None and "cpu (C MuJoCo, default)" in \
+        next(a for a in build_parser()._actions if a.dest == "command").choices["train"].format_help()
     assert build_parser().parse_args(["eval", "runs/x"]).backend is None  # eval: the run's own back end
     with pytest.raises(SystemExit):
         build_parser().parse_args(["train", "--backend", "gpu"])

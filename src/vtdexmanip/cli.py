@@ -40,7 +40,9 @@ def _tactile_config(args, base: TactileConfig | None = None) -> TactileConfig:
 
 
 def _add_backend_args(p, default: str | None = "cpu", array_backend: bool = False) -> None:
-    p.add_argument("--backend", choices=["cpu", "warp"], default=default,
+    """--backend / --device (/ --array-backend); argparse leaves them None when not given (`default` is what the
+    help names: train's default, or None for "the run's")."""
+    p.add_argument("--backend", choices=["cpu", "warp"], default=None,
                    help="physics: cpu (C MuJoCo, default) or warp (MuJoCo Warp)" if default else
                    "physics back end (default: the run's)")
     p.add_argument("--device", default=None, help="Warp device of --backend warp: cpu, cuda, cuda:0 (default: Warp's)")
@@ -132,20 +134,42 @@ def cmd_train(args) -> int:
     if args.resume and (args.dr or args.dr_set):
         raise ValueError(f"--dr / --dr-set cannot change a resumed run: {args.resume} keeps the domain randomization "
                          "of its config.json ('dr'); start a new run to change it")
+    if args.resume and args.object_scale is not None and not args.object:
+        from .rl.run_config import run_config_from_dir
+
+        objects = run_config_from_dir(args.resume).objects
+        raise ValueError(f"--object-scale cannot change a resumed run: {args.resume} keeps the objects of its "
+                         f"config.json ({', '.join(objects) if objects else 'the seen split'}); leave --object-scale "
+                         "out when resuming, or start a new run with --object PATH --object-scale S")
+    objects = _train_objects(args)
     explicit = {k: getattr(args, k) for k in ("task", "method", "seed", "preset", "num_envs", "out", "array_backend")
                 if getattr(args, k) is not None}
+    if args.resume:  # every other option the run stores, where given: checked against it (or, run-time ones, used)
+        from .sim.user_objects import resolve_object_specs
+
+        given = {"objects": resolve_object_specs(objects) if objects else None,
+                 "tactile": _tactile_given(args) or None, "camera": args.camera, "image_size": args.image_size,
+                 "weights": _weights_dict(args.weights) or None, "random_weights": args.random_weights or None,
+                 "bf16": args.bf16 or None,
+                 "asymmetric": _asymmetric(args) if args.asymmetric or args.symmetric else None,
+                 "original_noise": None if args.original_noise is None else args.original_noise == "on",
+                 "privileged": False if args.no_privileged else None,
+                 "actor_privileged": args.actor_privileged or None, "action_ema": args.action_ema,
+                 "backend": args.backend, "nthread": args.threads, "torch_threads": args.torch_threads,
+                 "render_workers": args.render_workers, "device": args.device}
+        explicit.update({k: v for k, v in given.items() if v is not None})
     ident = {k: explicit.get(k, default) for k, default in TRAIN_DEFAULTS.items()}
     cfg = RunConfig(**ident, num_envs=args.num_envs,
-                    iterations=args.iterations, nthread=args.threads, tactile=_tactile_config(args), out=args.out,
-                    max_minutes=args.max_minutes, privileged=not args.no_privileged,
+                    iterations=args.iterations, nthread=args.threads or 0, tactile=_tactile_config(args),
+                    out=args.out, max_minutes=args.max_minutes, privileged=not args.no_privileged,
                     actor_privileged=args.actor_privileged, task_set=_task_set(args), ppo_set=_ppo_set(args),
-                    objects=_train_objects(args), camera=args.camera,
-                    image_size=args.image_size, render_workers=args.render_workers,
+                    objects=objects, camera=args.camera or "ego",
+                    image_size=args.image_size, render_workers=args.render_workers or 0,
                     weights=_weights_dict(args.weights), random_weights=args.random_weights, bf16=args.bf16,
-                    torch_threads=args.torch_threads, action_ema=args.action_ema,
+                    torch_threads=args.torch_threads or 0, action_ema=1.0 if args.action_ema is None else args.action_ema,
                     asymmetric=_asymmetric(args),
                     original_noise=None if args.original_noise is None else args.original_noise == "on",
-                    backend=args.backend, device=args.device, dr=_dr_dict(args),
+                    backend=args.backend or "cpu", device=args.device, dr=_dr_dict(args),
                     array_backend=args.array_backend or "numpy", init_from=args.init_from,
                     checkpoint_minutes=2.0 if args.checkpoint_minutes is None else args.checkpoint_minutes)
     run = args.resume or cfg.run_dir()
@@ -490,10 +514,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default=None, choices=["quick", "paper"], help="default quick")
     p.add_argument("--num-envs", type=int, default=None)
     p.add_argument("--iterations", type=int, default=None, help="total iterations (also when resuming)")
-    p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
-    p.add_argument("--torch-threads", type=int, default=0, help="torch intra-op threads (0 = torch's default)")
-    p.add_argument("--action-ema", type=float, default=1.0,
-                   help="joint-target smoothing a in (0, 1]: target = a*new + (1-a)*previous (1 = off)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="physics threads (0 = all cores, the default; when resuming: the run's unless given)")
+    p.add_argument("--torch-threads", type=int, default=None,
+                   help="torch intra-op threads (0 = torch's default; when resuming: the run's unless given)")
+    p.add_argument("--action-ema", type=float, default=None,
+                   help="joint-target smoothing a in (0, 1]: target = a*new + (1-a)*previous (default 1 = off)")
     p.add_argument("--asymmetric", action="store_true",
                    help="the critic also gets the task's privileged state (controllers, teachers, studies; the "
                         "benchmark's critic sees the actor's inputs)")
@@ -503,7 +529,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the original's observation / action noise during training (default: on in bottle_cap "
                         "and table_reorient, whose original has it, off elsewhere)")
     p.add_argument("--out", default=None, help="run folder (default runs/<task>/<method>/seed<k>)")
-    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its latest checkpoint")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR",
+                   help="continue a run from its latest checkpoint: the options the run stores are its own (one "
+                        "given that contradicts the run is refused); --iterations, --max-minutes, "
+                        "--checkpoint-minutes, --threads, --torch-threads, --render-workers and --device apply to "
+                        "the continued run")
     p.add_argument("--overwrite", action="store_true",
                    help="start over in a folder that holds a run (the old one is moved to DIR.old-<timestamp>)")
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this wall time (checkpointed)")
@@ -532,9 +562,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "num_mini_batches=8 or hidden_dims=512,256,128; entropy_coef may be negative, to "
                         "narrow the action std of a fine-tune (stored in the run; the task is unchanged); "
                         "repeatable")
-    p.add_argument("--camera", default="ego", choices=["ego", "arm", "third"])
+    p.add_argument("--camera", default=None, choices=["ego", "arm", "third"], help="viewpoint of vision methods "
+                   "(default ego)")
     p.add_argument("--image-size", type=int, default=None, help="render size (default 224 paper, 112 quick)")
-    p.add_argument("--render-workers", type=int, default=0, help="rendering processes (0 = in this process)")
+    p.add_argument("--render-workers", type=int, default=None,
+                   help="rendering processes (0 = in this process, the default; when resuming: the run's unless given)")
     p.add_argument("--weights", action="append", default=None, metavar="NAME=PATH",
                    help="encoder weights, e.g. vt_mae=runs/pretrain/encoder.pt (default ~/.cache/vtdexmanip/weights)")
     p.add_argument("--random-weights", action="store_true", help="untrained encoders (smoke tests only)")

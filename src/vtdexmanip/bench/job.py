@@ -60,7 +60,7 @@ def evaluate_run(spec: RunSpec) -> dict:
 
 def check_resumable(spec: RunSpec) -> None:
     """Refuse to resume a run folder whose run was trained with other options than the grid now asks for
-    (`vtdex train --resume` keeps the saved options; it checks only task, method, seed, preset, envs)."""
+    (`vtdex train --resume` refuses such options too; this check runs first and names the grid entry)."""
     from ..rl.train import run_config_from_dir
 
     cfg = run_config_from_dir(spec.run_dir)

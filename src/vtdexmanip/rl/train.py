@@ -450,12 +450,53 @@ def _claim_run_dir(run_dir: str, overwrite: bool) -> str | None:
     return dest
 
 
-RESUME_CHECKED = ("task", "method", "seed", "preset", "num_envs", "out", "array_backend")
-"""Options that identify a run: given explicitly with ``resume`` they must agree with the saved config."""
+RESUME_CHECKED = ("task", "method", "seed", "preset", "num_envs", "out", "array_backend", "objects", "tactile",
+                  "camera", "image_size", "weights", "random_weights", "bf16", "asymmetric", "original_noise",
+                  "privileged", "actor_privileged", "action_ema", "backend")
+"""Options a run stores that define what it trains: given explicitly with ``resume`` they must agree with the
+saved config (``tactile`` is a dict of the given `TactileConfig` fields)."""
+RESUME_RUNTIME = ("iterations", "max_minutes", "checkpoint_minutes", "nthread", "torch_threads", "render_workers",
+                  "device")
+"""Options that only say how long, on how many threads or on which device the run goes on: given with
+``resume`` they replace the saved values (``iterations``, ``max_minutes``, ``checkpoint_minutes`` always do)."""
+RESUME_FLAGS = {"num_envs": "--num-envs", "array_backend": "--array-backend", "objects": "--object",
+                "image_size": "--image-size", "random_weights": "--random-weights",
+                "privileged": "--no-privileged", "actor_privileged": "--actor-privileged",
+                "action_ema": "--action-ema"}
+TACTILE_FLAGS = {"threshold": "--tac-threshold", "noise_std": "--tac-noise", "hysteresis": "--tac-hysteresis",
+                 "mask": "--mask"}
+
+
+def _same(given, have) -> bool:
+    """Whether an option given on the command line equals the saved value (numbers within float rounding,
+    sequences element-wise; a JSON list and a tuple alike)."""
+    import math
+
+    if isinstance(given, (list, tuple)) or isinstance(have, (list, tuple)):
+        if given is None or have is None or len(given) != len(have):
+            return given is None and have is None
+        return all(_same(g, h) for g, h in zip(given, have))
+    if isinstance(given, dict) or isinstance(have, dict):
+        g, h = dict(given or {}), dict(have or {})
+        return g.keys() == h.keys() and all(g[k] == h[k] or os.path.abspath(str(g[k])) == os.path.abspath(str(h[k]))
+                                            for k in g)
+    if isinstance(given, float) or isinstance(have, float):
+        return given is not None and have is not None and math.isclose(float(given), float(have), rel_tol=1e-9)
+    return given == have
+
+
+def _shown(flag: str, value) -> str:
+    if isinstance(value, bool):
+        return flag
+    if isinstance(value, (list, tuple)):
+        return " ".join(f"{flag} {v}" for v in value) if flag == "--object" else f"{flag} {' '.join(map(str, value))}"
+    if isinstance(value, dict):
+        return " ".join(f"{flag} {k}={v}" for k, v in value.items())
+    return f"{flag} {value}"
 
 
 def _check_resume_args(resume: str, saved: RunConfig, explicit: dict) -> None:
-    conflicts = []
+    conflicts, tactile = [], False
     for key, value in explicit.items():
         if key not in RESUME_CHECKED or value is None:
             continue
@@ -464,12 +505,71 @@ def _check_resume_args(resume: str, saved: RunConfig, explicit: dict) -> None:
                 conflicts.append(f"--out {value} is not the resumed run folder {resume} (a resumed run stays "
                                  "in its folder)")
             continue
+        if key == "tactile":
+            for name, v in value.items():
+                have = getattr(saved.tactile, name)
+                if not _same(v, have):
+                    tactile = True
+                    conflicts.append(f"{_shown(TACTILE_FLAGS[name], v)} contradicts the run's tactile {name} {have!r}")
+            continue
+        if key == "original_noise":  # the run's own None means the task's default: compare what it trained with
+            if bool(value) != saved.noise_on():
+                conflicts.append(f"--original-noise {'on' if value else 'off'} contradicts the run's original noise "
+                                 f"({'on' if saved.noise_on() else 'off'})")
+            continue
         have = saved.resolved_preset().num_envs if key == "num_envs" else getattr(saved, key)
-        if value != have:
-            conflicts.append(f"--{key.replace('_', '-')} {value} contradicts the run's {key} {have!r}")
+        if key == "objects" and have is not None:
+            have = tuple(have)
+        if not _same(value, have):
+            flag = RESUME_FLAGS.get(key, f"--{key.replace('_', '-')}")
+            shown = _shown(flag, value)
+            if key == "asymmetric":  # --asymmetric / --symmetric
+                shown = "--asymmetric" if value else "--symmetric"
+            elif key == "privileged":  # a flag that turns a default off
+                shown = flag
+            conflicts.append(f"{shown} contradicts the run's {key} {list(have) if isinstance(have, tuple) else have!r}")
     if conflicts:
+        hint = (f" To measure the trained policy with other tactile settings, give them to `vtdex eval {resume}`."
+                if tactile else "")
         raise ValueError(f"cannot resume {resume} (see its config.json): " + "; ".join(conflicts)
-                         + ". Leave these options out when resuming, or start a new run with another --out")
+                         + ". Leave these options out when resuming (a resumed run keeps its own), or start a new "
+                         "run with another --out." + hint)
+
+
+def _missing_dirs(path: str) -> list[str]:
+    """`path` and those of its parent folders that do not exist yet, deepest first."""
+    missing, p = [], os.path.abspath(path)
+    while not os.path.exists(p):
+        missing.append(p)
+        parent = os.path.dirname(p)
+        if parent == p:
+            break
+        p = parent
+    return missing
+
+
+def _remove_if_empty(folders: list[str]) -> bool:
+    """Remove `folders` (deepest first) while they are empty; True if all of them are gone. A folder that holds
+    anything stays, with its parents."""
+    for folder in folders:
+        try:
+            os.rmdir(folder)
+        except FileNotFoundError:
+            continue
+        except OSError:
+            return False
+    return True
+
+
+def _check_user_objects(config: RunConfig) -> None:
+    """Read and check every user object file of a new run (mesh, fragment, URDF, bottle), as its env will."""
+    from ..sim.user_objects import is_user_object_spec
+
+    specs = [o for o in config.objects or () if is_user_object_spec(o)]
+    if specs:
+        task = make_task(config.task, overrides=config.task_set)
+        for spec in specs:
+            task.user_object(spec)
 
 
 def train(config: RunConfig, resume: str | None = None, quiet: bool = False, *, overwrite: bool = False,
@@ -478,18 +578,26 @@ def train(config: RunConfig, resume: str | None = None, quiet: bool = False, *, 
 
     A new run refuses a folder that already holds one unless ``overwrite`` (the old folder is moved
     to ``<dir>.old-<timestamp>``). When resuming, ``explicit`` holds the options the user gave (see
-    ``RESUME_CHECKED``); one that contradicts the saved run is an error. A run folder without a
-    checkpoint yet (killed before its first one) starts again at iteration 0.
+    ``RESUME_CHECKED``); one that contradicts the saved run is an error, and those in ``RESUME_RUNTIME``
+    replace the saved ones. A run folder without a checkpoint yet (killed before its first one) starts again
+    at iteration 0. A run refused while its env is built (a user file that does not load, objects that
+    cannot share an env, ...) leaves no folder it created behind, and a folder ``overwrite`` moved aside goes
+    back to its place.
     """
     if resume and overwrite:
         raise ValueError("--overwrite starts a new run, --resume continues one: give only one of them")
+    moved = None
     if resume:
         saved = run_config_from_dir(resume)
-        _check_resume_args(resume, saved, dict(explicit or {}))
+        explicit = dict(explicit or {})
+        _check_resume_args(resume, saved, explicit)
         if config.iterations is not None:
             saved.iterations = config.iterations
         saved.max_minutes = config.max_minutes
         saved.checkpoint_minutes = config.checkpoint_minutes
+        for key in RESUME_RUNTIME:  # threads, device: how the run goes on, not what it trains
+            if explicit.get(key) is not None:
+                setattr(saved, key, explicit[key])
         config = saved
         check_file_hashes(config.object_files, f"cannot resume {resume}")
     else:
@@ -501,21 +609,29 @@ def train(config: RunConfig, resume: str | None = None, quiet: bool = False, *, 
         config = dataclasses.replace(config, objects=objects, object_files=file_hashes(objects))
         if config.init_from:
             config.init_from = os.path.abspath(config.init_from)
-        _claim_run_dir(config.run_dir(), overwrite)
-    if config.init_from and not resume:
-        load_checkpoint(config.init_from)  # a missing or unreadable source fails before the folder is claimed
-    trainer = Trainer(config, quiet=quiet)
-    loaded = False
-    if resume:
-        ckpt_dir = os.path.join(resume, "checkpoints")
-        if os.path.isdir(ckpt_dir) and any(f.endswith(".pt") for f in os.listdir(ckpt_dir)):
-            trainer.load(resume)
-            loaded = True
-        else:
-            print(f"vtdex train: note: {resume} has no checkpoint yet (the run stopped before its first one); "
-                  "starting it again at iteration 0", file=sys.stderr, flush=True)
-            trainer.trim_history()
-    if config.init_from and not loaded:  # a new run (or one that never saved): its start is the source's policy
-        trainer.init_from(config.init_from)
+            load_checkpoint(config.init_from)  # a missing or unreadable source fails before the folder is claimed
+        _check_user_objects(config)  # a bad file fails before the folder is claimed
+        moved = _claim_run_dir(config.run_dir(), overwrite)
+    run_dir = config.run_dir()
+    created = _missing_dirs(os.path.join(run_dir, "checkpoints"))
+    try:
+        trainer = Trainer(config, quiet=quiet)
+        loaded = False
+        if resume:
+            ckpt_dir = os.path.join(resume, "checkpoints")
+            if os.path.isdir(ckpt_dir) and any(f.endswith(".pt") for f in os.listdir(ckpt_dir)):
+                trainer.load(resume)
+                loaded = True
+            else:
+                print(f"vtdex train: note: {resume} has no checkpoint yet (the run stopped before its first one); "
+                      "starting it again at iteration 0", file=sys.stderr, flush=True)
+                trainer.trim_history()
+        if config.init_from and not loaded:  # a new run (or one that never saved): its start is the source's policy
+            trainer.init_from(config.init_from)
+    except BaseException:  # refused (objects that cannot share an env, a policy that does not fit, ...)
+        if _remove_if_empty(created) and moved and not os.path.exists(run_dir):  # no folder left behind
+            os.rename(moved, run_dir)  # --overwrite: the previous run goes back where it was
+            print(f"vtdex train: moved the previous run back to {run_dir}", file=sys.stderr, flush=True)
+        raise
     trainer.train()
     return trainer

@@ -104,7 +104,7 @@ def test_two_user_objects_train_resume_and_evaluate(tmp_path, tiny, capsys, task
     assert names == (["bottle_a/bottle", "bottle_b/bottle"] if task == "bottle_cap" else ["pear", "melon"])
     assert [json.loads(line)["iteration"] for line in (run / "history.jsonl").read_text().splitlines()] == [1, 2]
     capsys.readouterr()
-    assert main(["eval", str(run), "--episodes", "1", "--num-envs", "2", "--threads", "1", "--json"]) == 0
+    assert main(["eval", str(run), "--episodes", "1", "--num-envs", "2", "--threads", "1", "--mean-only", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     split = result["splits"]["train_objects"]
     assert result["iteration"] == 2 and list(split["objects"]) == names and split["episodes"] == 2

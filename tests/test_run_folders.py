@@ -304,3 +304,34 @@ def test_a_refused_train_leaves_no_folder_behind(tmp_path, tiny, capsys):
                  "water_500ml", "--quiet"]) == 2
     assert "moved the previous run back to" in capsys.readouterr().err
     assert (run / "history.jsonl").read_bytes() == before and not list(tmp_path.glob("run.old-*"))
+
+
+def test_eval_threads_option(tmp_path, tiny, monkeypatch, capsys):
+    import vtdexmanip.rl.evaluate as ev
+
+    run = tmp_path / "run"
+    train(_cfg(run, 1), quiet=True)  # nthread 1
+
+    class Built(Exception):
+        pass
+
+    def spy(config, *args, **kwargs):  # the evaluation's env: its physics threads, then stop
+        env = ev.build_run_env.__wrapped__(config, *args, **kwargs)[0]
+        raise Built((config.nthread, env.sim.nthread))
+
+    spy.__wrapped__ = ev.build_run_env
+    monkeypatch.setattr(ev, "build_run_env", spy)
+    for extra, want in (([], (1, 1)), (["--threads", "2"], (2, 2))):
+        with pytest.raises(Built) as built:
+            main(["eval", str(run), "--object", "water_500ml", "--num-envs", "2", *extra])
+        assert built.value.args[0] == want, extra
+    assert main(["eval", str(run), "--threads", "-1"]) == 2
+    assert "--threads must be >= 0 (0 = all cores), got -1" in capsys.readouterr().err
+    assert "physics threads (0 = all cores" in build_parser_help("eval")
+
+
+def build_parser_help(command: str) -> str:
+    from vtdexmanip.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    return sub.choices[command].format_help()

@@ -290,18 +290,24 @@ def cmd_eval(args) -> int:
         overrides = _tactile_config(args, run_config_from_dir(args.run_dir).tactile)
     if args.num_envs is not None and args.num_envs < 1:
         raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
+    if args.threads is not None and args.threads < 0:
+        raise ValueError(f"--threads must be >= 0 (0 = all cores), got {args.threads}")
     result = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
                       seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object,
                       backend=args.backend, device=args.device, stochastic=args.stochastic,
-                      array_backend=args.array_backend)
+                      array_backend=args.array_backend, nthread=args.threads, out=args.out)
     sampled = None
     if not args.stochastic and not args.mean_only:  # sampled actions beside the mean action, as training sees them
         sampled = evaluate(args.run_dir, split=args.split, episodes=args.episodes, num_envs=args.num_envs,
                            seed=args.seed, tactile=overrides, checkpoint=args.checkpoint, objects=args.object,
                            backend=args.backend, device=args.device, stochastic=True,
-                           array_backend=args.array_backend)
+                           array_backend=args.array_backend, nthread=args.threads, out=args.out)
+    kept = [f"vtdex eval: {r['kept']} is a published evaluation and stays as it is; this one is {r['file']}"
+            for r in (result, sampled) if r is not None and r.get("kept")]
     if args.json:
         print(json.dumps(result if sampled is None else {**result, "sampled": sampled}, indent=2))
+        for line in kept:
+            print(line, file=sys.stderr)
         return 0
     from rich.console import Console
     from rich.table import Table
@@ -315,6 +321,8 @@ def cmd_eval(args) -> int:
             table.add_row(sp, name, f"{100 * o['success_rate']:.1f}%", f"{o['mean_progress_max']:.2f}")
         table.add_row(sp, "[b]all[/b]", f"[b]{100 * res['success_rate']:.1f}%[/b]", "")
     Console().print(table)
+    for line in kept:
+        print(line)
     print(f"written: {result['file']}")
     if sampled is not None:
         for sp, res in result["splits"].items():
@@ -598,6 +606,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345)
     p.add_argument("--checkpoint", default=None, metavar="PATH",
                    help="evaluate this checkpoint (e.g. RUN_DIR/checkpoints/model_<it>.pt) instead of latest.pt")
+    p.add_argument("--threads", type=int, default=None, help="physics threads (0 = all cores; default: the run's)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="write the evaluation into DIR instead of RUN_DIR (a published evaluation in either is "
+                        "never replaced: the new one goes beside it as <name>_<timestamp>.json)")
     p.add_argument("--json", action="store_true")
     _tactile_args(p, override=True)
     _add_backend_args(p, default=None, array_backend=True)

@@ -24,7 +24,7 @@ CHOSEN_OBJECTS = "objects"
 def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_envs: int | None = None,
              seed: int = 12345, checkpoint: str | None = None, tactile: TactileConfig | dict | None = None,
              objects=None, backend: str | None = None, device: str | None = None, stochastic: bool = False,
-             array_backend: str | None = None) -> dict:
+             array_backend: str | None = None, nthread: int | None = None, out: str | None = None) -> dict:
     """Roll out the mean action until every env has finished its first ceil(`episodes` / envs per object)
     episodes and report, per object, `episodes` of them taken round by round: every env's first episode, then
     every env's second, ... (whatever their lengths: the first episodes to finish would favour short ones). With
@@ -36,9 +36,13 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     ``RUN/checkpoints/model_<it>.pt``) replaces the run's ``latest.pt``. `tactile` (a `TactileConfig`, or
     a dict of its fields) replaces the run's tactile options at evaluation (noise, hysteresis, threshold,
     masking a modality). `backend` / `device` / `array_backend` replace the run's physics and array mode
-    (default: the run's; a run in torch mode evaluated with backend "cpu" falls back to numpy). The policy and the frozen encoders are built once for all splits. Returns
-    and writes ``RUN_DIR/eval.json`` (or ``eval_<tag>.json`` when options are overridden):
-    success rate per object and per split.
+    (default: the run's; a run in torch mode evaluated with backend "cpu" falls back to numpy). `nthread`: physics
+    threads (0 = all cores; default: the run's). The policy and the frozen encoders are built once for all
+    splits. Returns and writes ``RUN_DIR/eval.json`` (or ``eval_<tag>.json`` when options are overridden, and
+    into the folder `out` instead of RUN_DIR where given): success rate per object and per split. A published
+    evaluation is never replaced (`recorded_evaluation`: the file exists in a folder that `vtdex publish` wrote,
+    or git tracks it): the result then goes beside it as ``<name>_<YYYYmmdd-HHMMSS>.json``, and
+    ``result["kept"]`` names the file that stayed.
 
     Which objects: `objects` (built-in names or user files PATH[@SCALE]) are evaluated under the
     split label "objects" (the file becomes ``eval_objects=<names>.json``). Otherwise a run trained
@@ -55,7 +59,11 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
         raise ValueError("episodes must be >= 1")
     if num_envs is not None and num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    if nthread is not None and nthread < 0:
+        raise ValueError(f"threads must be >= 0 (0 = all cores), got {nthread}")
     cfg = run_config_from_dir(run_dir)
+    if nthread is not None:
+        cfg = dataclasses.replace(cfg, nthread=nthread)
     if backend is not None or device is not None:  # physics of the evaluation (default: the run's)
         cfg = dataclasses.replace(cfg, backend=backend or cfg.backend, device=device or cfg.device,
                                   array_backend=array_backend or ("numpy" if backend == "cpu" else cfg.array_backend))
@@ -124,9 +132,47 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
         tags.append("stochastic")
     name = "eval.json" if tactile is None and not chosen_names and not stochastic else \
         "eval_" + "_".join(tags).replace(" ", "").replace(os.sep, "_") + ".json"
-    atomic_write_json(os.path.join(run_dir, name), result)
-    result["file"] = os.path.join(run_dir, name)
+    path = os.path.join(out or run_dir, name)
+    kept = None
+    if recorded_evaluation(path):
+        kept, path = path, _beside(path)
+    if out:
+        os.makedirs(out, exist_ok=True)
+    atomic_write_json(path, result)
+    result["file"] = path
+    if kept:
+        result["kept"] = kept
     return result
+
+
+def recorded_evaluation(path: str) -> bool:
+    """Whether the evaluation file `path` is a published result that a new evaluation must not replace: it
+    exists, and its folder was written by `vtdex publish` (``published.json``) or git tracks the file (the
+    results committed under docs/results)."""
+    if not os.path.isfile(path):
+        return False
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isfile(os.path.join(folder, "published.json")):
+        return True
+    import subprocess
+
+    try:
+        tracked = subprocess.run(["git", "-C", folder, "ls-files", "--error-unmatch", "--", os.path.basename(path)],
+                                 capture_output=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):  # no git here: nothing is tracked
+        return False
+    return tracked.returncode == 0
+
+
+def _beside(path: str) -> str:
+    """A new file next to `path`: ``<stem>_<YYYYmmdd-HHMMSS>.json`` (``-1``, ``-2``, ... if taken)."""
+    import time
+
+    stem = os.path.splitext(path)[0] + "_" + time.strftime("%Y%m%d-%H%M%S")
+    candidate, k = stem + ".json", 1
+    while os.path.exists(candidate):
+        candidate, k = f"{stem}-{k}.json", k + 1
+    return candidate
 
 
 class EpisodeTally:

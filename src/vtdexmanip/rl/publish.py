@@ -8,8 +8,8 @@ The folder holds ``config.json``, ``history.jsonl`` (up to the published checkpo
 ``checkpoints/latest.pt``: the actor alone by default (under 1 MB; evaluates, cannot resume), or the
 full checkpoint with ``resumable`` (optimizer and simulation state: the run continues exactly where it
 stopped). ``published.json`` records the source, the iteration and a SHA-256 of what is published (config,
-history, checkpoint); the evaluation JSONs are listed by name only, since `vtdex eval` on the folder
-rewrites them.
+history, checkpoint); the evaluation JSONs are listed by name only. `vtdex eval` of a published folder never
+replaces them: it writes its result beside them (`rl.evaluate.recorded_evaluation`).
 """
 
 from __future__ import annotations

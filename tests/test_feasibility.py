@@ -28,8 +28,10 @@ def stored_motion(task: str, split: str, name: str):
 def test_stored_open_loop_motion_succeeds_from_fresh_resets(task, split, name):
     """The open-loop motion found by `vtdex calibrate --feasibility` for this object solves it from fresh noisy
     resets (the card's replay: 50-100 % of 16); a random policy never does (the card: <= 3 %)."""
-    # the cards' motions were searched with the mount that follows the object (placement "object")
-    task_set = {"placement": "object"} if task in ("bottle_cap", "faucet", "lever") else None
+    # the cards' motions were searched in the task layout of protocol 1 runs (the mount that follows the object)
+    from vtdexmanip.rl.run_config import PROTOCOL1_TASK_SET
+
+    task_set = PROTOCOL1_TASK_SET.get(task)
     res = replay_motion(task, split, name, stored_motion(task, split, name), episodes=8, seed=99, nthread=1,
                         task_set=task_set)
     assert res.success[0] >= 0.25, f"{task}/{name}: the stored motion succeeded in {res.success[0]:.0%} of 8 resets"

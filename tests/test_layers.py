@@ -4,7 +4,7 @@ with `ast`, nothing is imported).
 
 Layers, lowest first, and what each may import besides itself:
 
-    core      vtdexmanip (package), constants, tactile, xp, atomic, safe_load nothing
+    core      vtdexmanip (package), constants, tactile, xp, atomic, safe_load, hashing   nothing
     sim       vtdexmanip.sim.*                                               core
     tasks     vtdexmanip.tasks.*, vtdexmanip.envs                            sim, core
     models    vtdexmanip.models.*   (pure torch, no simulator)               core
@@ -43,6 +43,7 @@ ALLOWED = {
 }
 TOP_LEVEL = {
     "": "core", "constants": "core", "tactile": "core", "xp": "core", "atomic": "core", "safe_load": "core",
+    "hashing": "core",
     "envs": "tasks", "cli": "app", "view": "app", "calibrate": "app", "planner": "app", "curves": "app",
     "bench": "app",
 }

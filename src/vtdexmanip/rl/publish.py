@@ -16,25 +16,17 @@ from __future__ import annotations
 
 import fnmatch
 import glob
-import hashlib
 import json
 import os
 import shutil
 import tempfile
 
 from ..atomic import atomic_write_json
+from ..hashing import sha256_file
 from .checkpointing import load_checkpoint, policy_only_checkpoint
 from .train_log import history_rows_until
 
 _EXTRA = ("eval*.json",)
-
-
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _copy_history_until(src: str, dst: str, iteration: int) -> None:
@@ -92,7 +84,7 @@ def publish_run(run_dir: str, out_dir: str, checkpoint: str | None = None, resum
                 if any(fnmatch.fnmatch(rel, pattern) for pattern in _EXTRA):
                     evaluations.append(rel)
                 else:
-                    files[rel] = {"sha256": _sha256(p), "bytes": os.path.getsize(p)}
+                    files[rel] = {"sha256": sha256_file(p), "bytes": os.path.getsize(p)}
         manifest = {"source": run_dir, "checkpoint": os.path.abspath(src), "iteration": int(state.get("iteration", 0)),
                     "task": state.get("task"), "method": state.get("method"), "resumable": bool(resumable),
                     "files": files, "evaluations": sorted(evaluations)}

@@ -51,6 +51,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from ..hashing import sha256_file
+
 MESH_EXTENSIONS = (".obj", ".stl")
 MJCF_EXTENSIONS = (".xml",)
 URDF_EXTENSIONS = (".urdf",)
@@ -233,16 +235,6 @@ def object_files(spec: str) -> list[str]:
                     f = item.file if os.path.isabs(item.file) else os.path.normpath(os.path.join(base, folder, item.file))
                     files.append(f)
     return list(dict.fromkeys(files))
-
-
-def sha256_file(path: str) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def file_hashes(objects) -> dict[str, str]:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import io
 import json
 import os
@@ -38,6 +37,7 @@ from ..rl.signals import announce_stop, install_stop_handlers, restore_handlers
 from ..rl.train import (RunConfig, _claim_run_dir, atomic_write_json, load_checkpoint, make_env,
                         policy_groups, rsl_train_cfg, run_config_from_dir, start_run, write_history_row)
 from ..atomic import atomic_torch_save, atomic_write_bytes
+from ..hashing import sha256_file
 from ..safe_load import from_plain, to_plain
 from .augment import AugmentConfig, AugmentedPipeline, ImageAugment
 from .randomization import DRConfig
@@ -64,14 +64,6 @@ class DistillConfig:
     save_interval: int = 25
     max_minutes: float | None = None
     teacher_sha256: str = ""
-
-
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _teacher_checkpoint(teacher: str) -> str:
@@ -341,7 +333,7 @@ def distill(teacher: str | None, method: str | None, *, out: str | None = None, 
         run.out = os.path.join("runs", run.task, f"{run.method}_distilled", f"seed{seed}")
     dcfg = DistillConfig(teacher=os.path.abspath(teacher), iterations=iterations or DistillConfig.iterations,
                          augment={} if augment else None, object_colors=object_colors, max_minutes=max_minutes,
-                         teacher_sha256=_sha256(ckpt), **options)
+                         teacher_sha256=sha256_file(ckpt), **options)
     if teacher_cfg.dr is None and not quiet:
         print(f"vtdex distill: note: the teacher {teacher} was trained without domain randomization (--dr)",
               file=sys.stderr)

@@ -5,7 +5,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from vtdexmanip.sim.user_objects import edge_face_counts, load_user_object, mesh_volume, read_obj, read_stl
+from vtdexmanip.sim.meshes import edge_face_counts, mesh_volume, read_obj, read_stl
+from vtdexmanip.sim.user_objects import load_user_object
 
 CORNERS = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
 QUADS = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]  # outward

@@ -5,7 +5,7 @@ benchmark's bottles put `<mass>` beside `<inertial>` instead of inside it, which
 with "missing element: 'mass'"), so user URDFs are read here instead. Supported:
 
 * links with `<visual>` / `<collision>` geometry: `<mesh filename scale>` (OBJ or STL, read by the
-  mesh readers of `user_objects`; `package://NAME/...` and `file://` are looked up relative to the
+  mesh readers of `meshes`; `package://NAME/...` and `file://` are looked up relative to the
   URDF's folder and its parents), `<box size>`, `<cylinder radius length>`, `<sphere radius>` and
   `<capsule radius length>`, each with its `<origin xyz rpy>`; colours from `<material><color>`
   (inline or defined at the top level); textures are ignored;
@@ -23,7 +23,7 @@ not drawn go to geom group 3 (not rendered). Masses: a link that becomes a body 
 has a complete, physically valid `<inertial>` keeps it as the body's inertia; otherwise the link's
 mass (from `<inertial>` or a misplaced `<mass>`) is spread over its collision geoms in proportion to
 their volume and MuJoCo computes the inertia from the geometry; a link without a mass gets
-`user_objects.DEFAULT_DENSITY`. `scale` multiplies all lengths (mesh vertices after the file's own
+`meshes.DEFAULT_DENSITY`. `scale` multiplies all lengths (mesh vertices after the file's own
 `scale`); explicit masses then scale with scale^3 and inertias with scale^5 (the same density).
 Angles in URDF are radians; the spec is created with `compiler.degree = False`.
 
@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from .meshes import DEFAULT_DENSITY, DEFAULT_RGBA, edge_face_counts, mesh_volume, read_obj, read_stl, weld
 from .quat import quat_conj, quat_mul
 
 MESH_EXTENSIONS = (".obj", ".stl")
@@ -391,8 +392,6 @@ class _Builder:
         self.geom_names: set[str] = set()
 
     def mesh(self, g: UrdfGeometry, where: str) -> tuple[str, np.ndarray, bool, float]:
-        from .user_objects import edge_face_counts, mesh_volume, read_obj, read_stl, weld
-
         key = (g.mesh, tuple(g.mesh_scale))
         if key in self.meshes:
             return self.meshes[key]
@@ -502,8 +501,6 @@ def urdf_to_spec(path: str, scale: float = 1.0, articulated: bool = False, densi
     root link's body has no joint); revolute / continuous joints become hinges, prismatic ones slides,
     each named after its URDF joint and placed in the body named after its child link.
     """
-    from .user_objects import DEFAULT_DENSITY, DEFAULT_RGBA
-
     urdf = read_urdf(path)
     builder = _Builder(urdf, scale, DEFAULT_DENSITY if density is None else density,
                        DEFAULT_RGBA if rgba_default is None else rgba_default)

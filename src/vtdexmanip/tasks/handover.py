@@ -258,7 +258,7 @@ class HandoverTask(Task):
                 scene.add_hidden_sphere(goal, f"goal_{k}", contype=0, conaffinity=0, group=GOAL_GROUP)
 
     def _add_user_geoms(self, obj: UserHandoverObject, body: mujoco.MjsBody, goal: mujoco.MjsBody) -> None:
-        from ..sim.user_objects import DEFAULT_RGBA
+        from ..sim.meshes import DEFAULT_RGBA
 
         obj.user.add_geoms(body, "object_", contype=1, conaffinity=1, condim=self.config.object_condim,
                            friction=[obj.friction, 0.01, 0.0001])

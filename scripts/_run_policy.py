@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from vtdexmanip.rl.checkpointing import load_policy
 from vtdexmanip.rl.run_config import run_config_from_dir
-from vtdexmanip.rl.train import build_run_env
+from vtdexmanip.rl.env_factory import build_run_env
 
 
 def open_run(run: str, task: str, num_envs: int, seed: int, checkpoint: str | None = None,

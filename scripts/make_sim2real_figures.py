@@ -16,9 +16,9 @@ import torch
 
 import vtdexmanip  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from vtdexmanip.atomic import atomic_path
-from vtdexmanip.rl.train import make_env
-from vtdexmanip.sim2real.augment import ImageAugment
-from vtdexmanip.sim2real.randomization import DRConfig
+from vtdexmanip.models.augment import ImageAugment
+from vtdexmanip.rl.env_factory import make_env
+from vtdexmanip.tasks.randomization import DRConfig
 
 DOCS = os.path.join(os.path.dirname(__file__), "..", "docs")
 

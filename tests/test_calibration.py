@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from vtdexmanip.calibrate import calibrate, card_markdown, make_policy, rollout, write_card
-from vtdexmanip.rl.train import RunConfig, Trainer, make_env
+from vtdexmanip.rl.env_factory import make_env
+from vtdexmanip.rl.train import RunConfig, Trainer
 
 
 def test_card_has_every_policy_split_and_term(tmp_path):
@@ -129,7 +130,7 @@ def test_curves_write_csv_and_png(tmp_path):
 
 
 def test_torch_thread_defaults(monkeypatch):
-    from vtdexmanip.rl.train import torch_threads_for
+    from vtdexmanip.rl.env_factory import torch_threads_for
 
     monkeypatch.delenv("VTDEX_LEGACY_THREADS", raising=False)
     assert torch_threads_for(RunConfig(method="t")) == 1

@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from vtdexmanip.rl.train import policy_groups  # before any EGL context: importing tensordict after one segfaults
+from vtdexmanip.rl.env_factory import policy_groups  # before any EGL context: importing tensordict after one segfaults
 from vtdexmanip.sim.hand import PAD_NAMES, hand_names
 from vtdexmanip.tasks.base import EnvConfig, VTDexEnv
 from vtdexmanip.sim.objects.handover import NUM_SLOTS, SEEN_OBJECTS, UNSEEN_OBJECTS

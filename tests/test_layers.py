@@ -11,9 +11,12 @@ Layers, lowest first, and what each may import besides itself:
     data      vtdexmanip.data.*     (synth drives the tasks)                 tasks, sim, core
     rl        vtdexmanip.rl.*                                                models, tasks, sim, core
     pretrain  vtdexmanip.pretrain.*                                          data, models, core
-    app       cli, view, calibrate, planner, curves                                 everything
+    app       cli, view, calibrate, planner, curves, bench, sim2real                everything
 
-Inside models/ the modules are layered too, lowest first: methods (the catalogue), checkpoints (weight
+sim2real/ (distillation, export, deployment) builds runs through rl/; its domain randomization lives in
+tasks/ (`tasks.randomization`), its image augmentation in models/ (`models.augment`, pure torch).
+
+Inside models/ the modules are layered too, lowest first: augment (image augmentation), methods (the catalogue), checkpoints (weight
 store and readers), mae_blocks, mae, mae_io (vt_mae re-exports the three), vision_backbones, vision (its
 Voltron reuses the MAE blocks), encoders (the feature pipeline and `method_table`, which needs to know
 which weights are present).
@@ -45,15 +48,11 @@ TOP_LEVEL = {
     "": "core", "constants": "core", "tactile": "core", "xp": "core", "atomic": "core", "safe_load": "core",
     "hashing": "core",
     "envs": "tasks", "cli": "app", "view": "app", "calibrate": "app", "planner": "app", "curves": "app",
-    "bench": "app",
+    "bench": "app", "sim2real": "app",
 }
 SUBPACKAGES = {"sim", "tasks", "models", "data", "rl", "pretrain"}
-# sim2real/ spans layers: the randomized env sits with the tasks, augmentation with the models (pure torch),
-# distillation / export / deployment on top (they build runs through rl/).
-SIM2REAL = {"": "core", "randomization": "tasks", "augment": "models", "distill": "app", "export": "app",
-            "deploy": "app"}
 # Inside tasks/, a task module may only use these (never a sibling task).
-MODEL_ORDER = ["vtdexmanip.models", "vtdexmanip.models.methods", "vtdexmanip.models.checkpoints",
+MODEL_ORDER = ["vtdexmanip.models", "vtdexmanip.models.augment", "vtdexmanip.models.methods", "vtdexmanip.models.checkpoints",
                "vtdexmanip.models.mae_blocks", "vtdexmanip.models.mae", "vtdexmanip.models.mae_io",
                "vtdexmanip.models.vt_mae", "vtdexmanip.models.vision_backbones", "vtdexmanip.models.vision",
                "vtdexmanip.models.encoders"]
@@ -67,10 +66,6 @@ def layer_of(module: str) -> str:
         return "core"
     if parts[1] in SUBPACKAGES:
         return parts[1]
-    if parts[1] == "sim2real":
-        key = parts[2] if len(parts) > 2 else ""
-        assert key in SIM2REAL, f"module {module} has no layer: add it to SIM2REAL in tests/test_layers.py"
-        return SIM2REAL[key]
     if parts[1] in TOP_LEVEL:
         return TOP_LEVEL[parts[1]]
     raise AssertionError(f"module {module} has no layer: add it to tests/test_layers.py")

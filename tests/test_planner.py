@@ -18,7 +18,7 @@ HANDOVER = os.path.join(ROOT, "docs", "results", "feasibility", "handover")
 def _planner(samples=8, objects=("wood_block",)):
     from vtdexmanip.rl.checkpointing import load_policy
     from vtdexmanip.rl.run_config import run_config_from_dir
-    from vtdexmanip.rl.train import build_run_env
+    from vtdexmanip.rl.env_factory import build_run_env
 
     cfg = run_config_from_dir(HANDOVER)
     env, vec, _ = build_run_env(cfg, samples, 0, "seen", objects=list(objects), dr=False)

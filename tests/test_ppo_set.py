@@ -10,6 +10,7 @@ import pytest
 
 import vtdexmanip.rl.train as tr
 from vtdexmanip.cli import main
+from vtdexmanip.rl.env_factory import rsl_train_cfg
 from vtdexmanip.rl.run_config import PRESETS, RunConfig, preset_with, run_config_from_dir
 
 
@@ -50,7 +51,7 @@ def test_a_run_records_its_ppo_settings_and_resume_keeps_them(tmp_path, monkeypa
     assert data["run"]["ppo_set"] == {"desired_kl": "0.008", "hidden_dims": "8,8"}
     assert data["preset"]["desired_kl"] == 0.008 and data["preset"]["hidden_dims"] == [8, 8]
     assert run_config_from_dir(str(run)).resolved_preset().hidden_dims == (8, 8)
-    cfg = tr.rsl_train_cfg(run_config_from_dir(str(run)).resolved_preset(), "base")
+    cfg = rsl_train_cfg(run_config_from_dir(str(run)).resolved_preset(), "base")
     assert cfg["algorithm"]["desired_kl"] == 0.008 and cfg["actor"]["hidden_dims"] == [8, 8]
     # resume: the saved settings, one more iteration, and the saved policy (8, 8) loads into them
     assert main(["train", "--resume", str(run), "--iterations", "2", "--threads", "1", "--quiet"]) == 0

@@ -14,7 +14,8 @@ import vtdexmanip.rl.train as tr
 from vtdexmanip.cli import build_parser, main
 from vtdexmanip.rl.checkpointing import RunPolicy, load_policy
 from vtdexmanip.rl.run_config import run_config_from_dir
-from vtdexmanip.rl.train import RunConfig, Trainer, build_run_env, load_checkpoint, train
+from vtdexmanip.rl.env_factory import build_run_env
+from vtdexmanip.rl.train import RunConfig, Trainer, load_checkpoint, train
 from vtdexmanip.tactile import TactileConfig
 
 REFERENCE = Path(__file__).resolve().parents[1] / "docs" / "results" / "reference" / "bottle_cap_t"

@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from vtdexmanip.sim2real.augment import AugmentConfig, AugmentedPipeline, ImageAugment, contrast_factor, homographies
+from vtdexmanip.models.augment import AugmentConfig, AugmentedPipeline, ImageAugment, contrast_factor, homographies
 
 
 def _images(n=4, s=32):

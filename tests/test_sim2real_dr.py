@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from vtdexmanip.rl.train import RunConfig, Trainer, make_env
-from vtdexmanip.sim2real.randomization import DRConfig, RandomizedEnv
+from vtdexmanip.rl.env_factory import make_env
+from vtdexmanip.rl.train import RunConfig, Trainer
+from vtdexmanip.tasks.randomization import DRConfig, RandomizedEnv
 
 
 def _env(num_envs=4, seed=0, objects=None, **dr):

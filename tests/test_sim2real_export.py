@@ -10,7 +10,8 @@ import torch
 
 import vtdexmanip.rl.train as tr
 from vtdexmanip.cli import main
-from vtdexmanip.rl.train import RunConfig, build_run_env, load_checkpoint, load_policy
+from vtdexmanip.rl.env_factory import build_run_env
+from vtdexmanip.rl.train import RunConfig, load_checkpoint, load_policy
 from vtdexmanip.sim2real.export import ExportedPolicy, build_deployable, export_run
 
 

@@ -11,7 +11,8 @@ import pytest
 import vtdexmanip.rl.train as tr
 from vtdexmanip.cli import main
 from vtdexmanip.rl.run_config import run_config_from_dir
-from vtdexmanip.rl.train import RunConfig, build_run_env
+from vtdexmanip.rl.env_factory import build_run_env
+from vtdexmanip.rl.train import RunConfig
 from vtdexmanip.tasks.registry import make_task, task_config_with
 
 

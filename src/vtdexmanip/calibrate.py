@@ -43,7 +43,7 @@ class RolloutResult:
 
 def _env(task: str, split: str, num_envs: int, seed: int, action_ema: float = 1.0, objects=None, nthread: int = 0,
          task_set: dict | None = None):
-    from .rl.train import make_env
+    from .rl.env_factory import make_env
 
     return make_env(task, num_envs, seed, split, nthread=nthread, objects=objects, action_ema=action_ema,
                     task_set=task_set)
@@ -408,7 +408,7 @@ def add_feasibility_policy(card: dict, run_dir: str, episodes: int = 20, seed: i
 
 def _controller_entry(run_dir, cfg, iteration, episodes, seed, stochastic, command) -> dict:
     """What a card stores about a closed-loop controller, besides its rates."""
-    from .rl.train import policy_groups
+    from .rl.env_factory import policy_groups
     from .tasks.registry import get_task_class
 
     preset = cfg.resolved_preset()

@@ -235,7 +235,7 @@ def _dr_dict(args) -> dict | None:
         if args.dr_set:
             raise ValueError("--dr-set changes domain randomization: give --dr as well")
         return None
-    from .sim2real.randomization import DRConfig
+    from .tasks.randomization import DRConfig
 
     values = {}
     for item in args.dr_set or []:

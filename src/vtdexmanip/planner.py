@@ -221,7 +221,7 @@ def plan_object(run_dir: str, obj: str, split: str, episodes: int = 20, seed: in
 
     from .rl.checkpointing import load_policy, prepare_torch
     from .rl.run_config import run_config_from_dir
-    from .rl.train import build_run_env
+    from .rl.env_factory import build_run_env
 
     cfg = run_config_from_dir(run_dir)
     config = config or PlannerConfig()

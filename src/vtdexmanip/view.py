@@ -15,7 +15,7 @@ def run_view_setup(run_dir: str | None, task_name: str | None, obj: str | None):
     given, its first training object (`--object` runs; the files' recorded sha256 is checked)."""
     if run_dir is None:
         return None, task_name or "bottle_cap", obj
-    from .rl.train import run_config_from_dir
+    from .rl.run_config import run_config_from_dir
     from .sim.user_objects import check_file_hashes
 
     cfg = run_config_from_dir(run_dir)
@@ -69,7 +69,7 @@ def render_rollout(task_name: str | None, out: str, steps: int, camera: str = "e
     cfg, task_name, obj = run_view_setup(run_dir, task_name, obj)
     if run_dir is not None:
         from .rl.checkpointing import load_policy, prepare_torch
-        from .rl.train import build_run_env
+        from .rl.env_factory import build_run_env
 
         cfg.num_envs = 1
         cfg.objects = (obj,) if obj else None

@@ -156,7 +156,7 @@ class RunSpec:
 
     def estimate(self) -> dict:
         """Env steps and seconds this run needs (training + evaluation + process start)."""
-        from ..rl.train import RunConfig
+        from ..rl.run_config import RunConfig
 
         cfg = RunConfig(task=self.task, method=self.method, preset=self.train.get("preset", "quick"),
                         num_envs=self.train.get("num_envs"), iterations=self.train.get("iterations"))

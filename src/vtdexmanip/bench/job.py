@@ -27,7 +27,7 @@ OVERRIDE_KEYS = {"tac_noise": "noise_std", "tac_hysteresis": "hysteresis", "tac_
 
 def evaluate_run(spec: RunSpec) -> dict:
     from ..rl.evaluate import evaluate
-    from ..rl.train import run_config_from_dir
+    from ..rl.run_config import run_config_from_dir
     from ..tasks.registry import task_table
 
     counts = {r["task"]: {"seen": len(r["seen"]), "unseen": len(r["unseen"])} for r in task_table()}[spec.task]
@@ -61,7 +61,7 @@ def evaluate_run(spec: RunSpec) -> dict:
 def check_resumable(spec: RunSpec) -> None:
     """Refuse to resume a run folder whose run was trained with other options than the grid now asks for
     (`vtdex train --resume` refuses such options too; this check runs first and names the grid entry)."""
-    from ..rl.train import run_config_from_dir
+    from ..rl.run_config import run_config_from_dir
 
     cfg = run_config_from_dir(spec.run_dir)
     t = spec.train

@@ -91,7 +91,7 @@ class RunPolicy:
 
 def prepare_torch(config: RunConfig) -> None:
     """Torch threads and global seeds as a run's trainer sets them (so that evaluation matches it)."""
-    from .train import torch_threads_for
+    from .env_factory import torch_threads_for
 
     threads = torch_threads_for(config)
     if threads:
@@ -115,7 +115,7 @@ def load_policy(run_dir, state=None, *, checkpoint: str | None = None, obs=None,
         return load_policy_into(run_dir, state)
     from rsl_rl.utils import resolve_class, resolve_obs_groups
 
-    from .train import build_run_env, critic_groups, policy_groups, rsl_train_cfg
+    from .env_factory import build_run_env, critic_groups, policy_groups, rsl_train_cfg
     from ..tasks.registry import get_task_class
 
     run_dir = os.fspath(run_dir)

@@ -12,8 +12,9 @@ from ..sim.user_objects import check_file_hashes, resolve_object_specs
 from ..tactile import TactileConfig
 from ..tasks.registry import get_task_class
 from .checkpointing import load_checkpoint, load_policy, prepare_torch
+from .env_factory import build_run_env
 from .run_config import run_config_from_dir
-from .train import atomic_write_json, build_run_env
+from .run_dirs import atomic_write_json
 
 TRAIN_OBJECTS = "train_objects"
 """The split label of a run evaluated on the objects it was trained on (`vtdex train --object ...`)."""

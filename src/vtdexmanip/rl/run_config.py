@@ -33,7 +33,7 @@ ORIGINAL_NOISE_TASKS = ("bottle_cap", "table_reorient")
 ORIGINAL_NOISE = {"proprio_noise": 0.002, "proprio_correlated": 0.001, "action_noise": 0.05,
                   "action_correlated": 0.015, "schedule_steps": 40000, "tactile_noise": 0.0,
                   "object_mass": None, "friction": None, "joint_damping": None, "actuator_gain": None}
-"""The original's noise as a `sim2real.randomization.DRConfig`: proprioception sigma 0.002 + correlated 0.001,
+"""The original's noise as a `tasks.randomization.DRConfig`: proprioception sigma 0.002 + correlated 0.001,
 actions 0.05 + correlated 0.015, ramped over 40,000 steps; no tactile or physics randomization."""
 
 PROTOCOL1_TASK_SET = {"bottle_cap": {"placement": "object"}, "lever": {"placement": "object"},
@@ -206,7 +206,7 @@ class RunConfig:
     (`vtdex train --init-from`): fine-tuning, e.g. a feasibility specialist on a few objects. The run's own
     iterations count from 0; the source's task, method and architecture must match."""
     dr: dict | None = None
-    """Domain randomization of the training env (`vtdex train --dr`): a `sim2real.randomization.DRConfig`
+    """Domain randomization of the training env (`vtdex train --dr`): a `tasks.randomization.DRConfig`
     as a dict; None = off. Evaluation runs without it."""
     ppo_set: dict = field(default_factory=dict)
     """Overrides of the PPO preset's fields (`vtdex train --ppo-set KEY=VALUE`, e.g. desired_kl=0.008): for

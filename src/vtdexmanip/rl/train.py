@@ -21,20 +21,16 @@ import os
 import signal
 import sys
 import time
-from typing import Any
 
 import numpy as np
 import torch
 
 from ..atomic import atomic_torch_save, atomic_write_bytes
-from ..atomic import atomic_write_json as _atomic_write_json
 from ..models.methods import get_method
 from ..safe_load import to_plain
 from ..sim.user_objects import check_file_hashes, file_hashes, resolve_object_specs
-from ..tactile import TactileConfig
-from ..tasks.base import EnvConfig, VTDexEnv
-from ..tasks.registry import make_task
-from .adapter import RslRlVecEnv
+from .env_factory import build_run_env, rsl_train_cfg
+from .run_dirs import atomic_write_json, claim_run_dir, start_run
 # moved to their own modules; these names stay importable from here
 from .checkpointing import (RunPolicy, load_checkpoint, load_policy, load_policy_into,  # noqa: F401
                             policy_only_checkpoint, prepare_torch)
@@ -43,140 +39,6 @@ from .run_config import (PAPER_SIXTEEN_MINIBATCHES, PAPER_TASK_OVERRIDES, PRESET
 from .signals import announce_stop, install_stop_handlers, restore_handlers
 from .train_log import (LOG_EVERY, LOG_SECONDS, PlainLog, describe_row, history_rows_until,  # noqa: F401
                         progress_bar, tb_name, write_history_row)
-
-
-def atomic_write_json(path: str, obj: Any) -> None:
-    _atomic_write_json(path, obj, default=_json_default)
-
-
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o))
-
-
-def make_env(task_name: str, num_envs: int, seed: int, split: str = "seen", nthread: int = 0,
-             tactile: TactileConfig | dict | None = None, objects=None, camera: str | None = None,
-             image_size: int = 224, render_workers: int = 0, action_ema: float = 1.0, backend: str = "cpu",
-             device: str | None = None, dr: dict | None = None, task_set: dict | None = None,
-             array_backend: str = "numpy") -> VTDexEnv:
-    """A task's env; `tactile` is a `TactileConfig` (a dict of its fields is accepted too); `dr`: a
-    `sim2real.randomization.DRConfig` dict for a domain-randomized env; `task_set`: overrides of the
-    task's config fields (`tasks.registry.task_config_with`)."""
-    task = make_task(task_name, overrides=task_set)
-    cfg = EnvConfig(num_envs=num_envs, split=split, seed=seed, nthread=nthread,
-                    tactile=TactileConfig.from_dict(tactile), objects=tuple(objects) if objects else None,
-                    camera=camera, image_size=image_size, render_workers=render_workers, action_ema=action_ema,
-                    backend=backend, device=device, array_backend=array_backend)
-    if dr is not None:
-        from ..sim2real.randomization import RandomizedEnv
-
-        return RandomizedEnv(task, cfg, dr)
-    return VTDexEnv(task, cfg)
-
-
-def build_run_env(config: "RunConfig", num_envs: int, seed: int, split: str = "seen",
-                  tactile: TactileConfig | dict | None = None, objects=None, pipeline=None, dr: bool = True):
-    """The env, the frozen-feature pipeline and the rsl_rl adapter of a run's method.
-
-    `tactile` replaces the run's tactile options; `pipeline` reuses the frozen encoders (`vec.pipeline`)
-    of an earlier call for the same run instead of building (and loading) them again; `dr`: apply the
-    run's domain randomization, if it has one.
-    """
-    from ..models.encoders import FeaturePipeline
-
-    method = get_method(config.method)
-    size = config.resolved_image_size()
-    env = make_env(config.task, num_envs, seed, split, config.nthread,
-                   config.tactile if tactile is None else tactile, objects,
-                   camera=config.camera if method.needs_images else None, image_size=size,
-                   render_workers=config.render_workers, action_ema=config.action_ema,
-                   backend=config.backend, device=config.device, dr=config.env_dr() if dr else None,
-                   task_set=config.task_overrides(), array_backend=config.array_backend)
-    if pipeline is None:
-        pipeline = FeaturePipeline(method, size, config.weights, config.random_weights, config.bf16)
-    groups = policy_groups(config.method, type(env.task), config.privileged, config.actor_privileged)
-    critic = critic_groups(groups, config.asymmetric)
-    vec_groups = list(dict.fromkeys(groups + critic))
-    return env, RslRlVecEnv(env, groups=vec_groups, pipeline=pipeline), (groups, critic)
-
-
-def policy_groups(method_name: str, task_cls, privileged: bool = True, actor_privileged: bool = False) -> list[str]:
-    """The actor's observation groups: the method's, plus the task's privileged state where the original
-    actor saw it (hand-over, unless ``privileged`` is False) or where the run asks for a privileged-state
-    actor (``actor_privileged``: feasibility and teacher policies, not a benchmark method)."""
-    groups = list(get_method(method_name).obs_groups)
-    if actor_privileged or (privileged and getattr(task_cls, "actor_privileged", False)):
-        groups.append("privileged")
-    return groups
-
-
-def critic_groups(actor_groups: list[str], asymmetric: bool = True) -> list[str]:
-    """The critic's groups: the actor's, plus the privileged state when the critic is asymmetric."""
-    groups = list(actor_groups)
-    if asymmetric and "privileged" not in groups:
-        groups.append("privileged")
-    return groups
-
-
-def rsl_train_cfg(preset: PPOPreset, method_name: str, groups: list[str] | None = None,
-                  critic: list[str] | None = None) -> dict:
-    from rsl_rl.algorithms import PPO
-    from rsl_rl.models import MLPModel
-    from .policy import FusionModel, distribution_class
-
-    method = get_method(method_name)
-    common = {"class_name": MLPModel, "hidden_dims": list(preset.hidden_dims), "activation": "elu"}
-    if method.name != "base":
-        common["class_name"] = FusionModel
-        common["tactile_encoder"] = "linear" if method.tactile == "linear" else "mlp"
-    return {
-        "num_steps_per_env": preset.num_steps_per_env,
-        "save_interval": preset.save_interval,
-        "obs_groups": {"actor": list(groups or method.obs_groups),
-                       "critic": list(critic or groups or method.obs_groups)},
-        "actor": {**common, "distribution_cfg": {"class_name": distribution_class(preset.exploration),
-                                                 "init_std": preset.init_std,
-                                                 "std_type": "log"}},
-        "critic": dict(common),
-        "algorithm": {
-            "class_name": PPO, "num_learning_epochs": preset.num_learning_epochs,
-            "num_mini_batches": preset.num_mini_batches, "clip_param": preset.clip_param, "gamma": preset.gamma,
-            "lam": preset.lam, "value_loss_coef": preset.value_loss_coef, "entropy_coef": preset.entropy_coef,
-            "learning_rate": preset.learning_rate, "max_grad_norm": preset.max_grad_norm,
-            "use_clipped_value_loss": False, "schedule": "adaptive", "desired_kl": preset.desired_kl,
-        },
-        "multi_gpu": None,
-    }
-
-
-def torch_threads_for(config: "RunConfig") -> int:
-    """Torch intra-op threads of a run: `--torch-threads N`, else 1 for state / tactile methods (their small
-    MLPs gain little from a second thread and lose most when another process shares the cores; see
-    benchmarks/shared_cores.py) and all cores for image methods (encoders and ResNets do gain).
-    0 (no change) under VTDEX_LEGACY_THREADS=1."""
-    if config.torch_threads:
-        return int(config.torch_threads)
-    if os.environ.get("VTDEX_LEGACY_THREADS"):
-        return 0
-    return (os.cpu_count() or 1) if get_method(config.method).needs_images else 1
-
-
-def start_run(config: RunConfig) -> tuple[str, str]:
-    """Set a run's torch threads and seeds and create its checkpoint folder: (run_dir, checkpoint_dir)."""
-    threads = torch_threads_for(config)
-    if threads:
-        torch.set_num_threads(threads)
-    run_dir = config.run_dir()
-    ckpt_dir = os.path.join(run_dir, "checkpoints")
-    os.makedirs(ckpt_dir, exist_ok=True)
-    torch.manual_seed(config.seed)
-    np.random.seed(config.seed)
-    return run_dir, ckpt_dir
 
 
 class Trainer:
@@ -423,33 +285,6 @@ class Trainer:
         return self.env.last_episode
 
 
-def _run_contents(run_dir: str) -> list[str]:
-    """What makes ``run_dir`` a run folder that must not be overwritten (empty: it is not one)."""
-    found = [name for name in ("config.json", "history.jsonl") if os.path.isfile(os.path.join(run_dir, name))]
-    ckpt = os.path.join(run_dir, "checkpoints")
-    if os.path.isdir(ckpt) and any(f.endswith(".pt") for f in os.listdir(ckpt)):
-        found.append("checkpoints")
-    return found
-
-
-def _claim_run_dir(run_dir: str, overwrite: bool) -> str | None:
-    """Refuse an existing run folder, or with ``overwrite`` move it to ``<run_dir>.old-<timestamp>``."""
-    found = _run_contents(run_dir)
-    if not found:
-        return None
-    if not overwrite:
-        raise ValueError(f"{run_dir} already holds a run ({', '.join(found)}); continue it with "
-                         f"`vtdex train --resume {run_dir}`, start over with --overwrite (the old folder is kept "
-                         f"as {run_dir.rstrip(os.sep)}.old-<timestamp>) or choose another --out")
-    base = f"{run_dir.rstrip(os.sep)}.old-{time.strftime('%Y%m%d-%H%M%S')}"
-    dest, k = base, 1
-    while os.path.exists(dest):
-        dest, k = f"{base}-{k}", k + 1
-    os.rename(run_dir, dest)
-    print(f"vtdex train: moved the previous run {run_dir} to {dest}", file=sys.stderr, flush=True)
-    return dest
-
-
 RESUME_CHECKED = ("task", "method", "seed", "preset", "num_envs", "out", "array_backend", "objects", "tactile",
                   "camera", "image_size", "weights", "random_weights", "bf16", "asymmetric", "original_noise",
                   "privileged", "actor_privileged", "action_ema", "backend")
@@ -611,7 +446,7 @@ def train(config: RunConfig, resume: str | None = None, quiet: bool = False, *, 
             config.init_from = os.path.abspath(config.init_from)
             load_checkpoint(config.init_from)  # a missing or unreadable source fails before the folder is claimed
         _check_user_objects(config)  # a bad file fails before the folder is claimed
-        moved = _claim_run_dir(config.run_dir(), overwrite)
+        moved = claim_run_dir(config.run_dir(), overwrite)
     run_dir = config.run_dir()
     created = _missing_dirs(os.path.join(run_dir, "checkpoints"))
     try:

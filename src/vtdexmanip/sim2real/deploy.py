@@ -266,7 +266,7 @@ class SimSource(SensorSource):
 
     def __init__(self, task: str, objects=None, split: str = "seen", seed: int = 0, config: SimSourceConfig | None = None,
                  camera: str | None = None, image_size: int = 112, tactile_threshold_n: float = 0.01, nthread: int = 1):
-        from ..rl.train import make_env
+        from ..rl.env_factory import make_env
 
         self.config = cfg = config or SimSourceConfig()
         if cfg.latency_steps < 0 or not (0.0 <= cfg.drop_rate < 1.0) or cfg.voltage_noise < 0:

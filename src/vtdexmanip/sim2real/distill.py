@@ -4,7 +4,7 @@ The teacher is a trained state / tactile run (ideally trained with `--dr`); the 
 visual-tactile method. The student acts (its Gaussian sample, ``student_std``) in the training env, the
 teacher labels every visited state with its deterministic action, and the student regresses those
 labels (mean squared error, `rsl_rl.algorithms.Distillation`), so its training states come from its own
-behaviour (DAgger). The student sees augmented images (`sim2real.augment`) and, by default, per-episode
+behaviour (DAgger). The student sees augmented images (`models.augment`) and, by default, per-episode
 random object colours; the env applies the teacher's domain randomization (or the defaults with
 ``dr=True``), so the teacher reads the inputs it was trained on.
 
@@ -30,17 +30,20 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..atomic import atomic_torch_save, atomic_write_bytes
+from ..hashing import sha256_file
+from ..models.augment import AugmentConfig, AugmentedPipeline, ImageAugment
 from ..models.encoders import FeaturePipeline
 from ..models.methods import get_method
 from ..rl.adapter import RslRlVecEnv
+from ..rl.checkpointing import load_checkpoint
+from ..rl.env_factory import make_env, policy_groups, rsl_train_cfg
+from ..rl.run_config import RunConfig, run_config_from_dir
+from ..rl.run_dirs import atomic_write_json, claim_run_dir, start_run
 from ..rl.signals import announce_stop, install_stop_handlers, restore_handlers
-from ..rl.train import (RunConfig, _claim_run_dir, atomic_write_json, load_checkpoint, make_env,
-                        policy_groups, rsl_train_cfg, run_config_from_dir, start_run, write_history_row)
-from ..atomic import atomic_torch_save, atomic_write_bytes
-from ..hashing import sha256_file
+from ..rl.train_log import write_history_row
 from ..safe_load import from_plain, to_plain
-from .augment import AugmentConfig, AugmentedPipeline, ImageAugment
-from .randomization import DRConfig
+from ..tasks.randomization import DRConfig
 
 FORMAT = "vtdexmanip-ppo-1"
 """Student checkpoints carry the PPO policy format (the student as ``actor_state_dict``) so eval reads them."""
@@ -337,7 +340,7 @@ def distill(teacher: str | None, method: str | None, *, out: str | None = None, 
     if teacher_cfg.dr is None and not quiet:
         print(f"vtdex distill: note: the teacher {teacher} was trained without domain randomization (--dr)",
               file=sys.stderr)
-    _claim_run_dir(run.run_dir(), overwrite)
+    claim_run_dir(run.run_dir(), overwrite)
     d = Distiller(run, dcfg, teacher_cfg, quiet=quiet)
     d.load_teacher(ckpt)
     d.train()

@@ -31,7 +31,9 @@ import torch.nn as nn
 
 from ..atomic import atomic_path
 from ..models.encoders import frozen_features
-from ..rl.train import Trainer, load_checkpoint, load_policy, run_config_from_dir
+from ..rl.checkpointing import load_checkpoint, load_policy
+from ..rl.run_config import run_config_from_dir
+from ..rl.train import Trainer
 from ..sim.hand import hand_names
 from ..tasks.base import PROPRIO_CLIP, VEL_SCALE
 
@@ -244,7 +246,7 @@ def parity_rollout(run_dir: str, exported: str, steps: int = 50, num_envs: int =
     same raw sensor values (joint angles / velocities, tactile bits, frames, privileged state) to the
     exported file and compare: ``{"torch": (steps*envs, A), "exported": ..., "max_abs_diff": float, ...}``."""
     from ..rl.checkpointing import load_policy as load_run_policy
-    from ..rl.train import build_run_env
+    from ..rl.env_factory import build_run_env
 
     cfg = dataclasses.replace(run_config_from_dir(run_dir), array_backend="numpy")  # raw feeds read host state
     policy = ExportedPolicy(exported)

@@ -12,7 +12,7 @@ Per image, independently:
 3. **pixel noise**: uniform noise in [-5, 5] per pixel and channel, then clipped to [0, 255].
 
 Per-episode object colours, the fourth item of the paper's list, are drawn in the simulator
-(`sim2real.randomization.DRConfig.object_colors`). Draws come from a `torch.Generator` seeded by the
+(`tasks.randomization.DRConfig.object_colors`). Draws come from a `torch.Generator` seeded by the
 caller, whose state is saved with a distillation checkpoint.
 """
 

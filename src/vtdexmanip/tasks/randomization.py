@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..tasks.base import PROPRIO_CLIP, EnvConfig, Task, VTDexEnv
+from .base import PROPRIO_CLIP, EnvConfig, Task, VTDexEnv
 
 DR_STREAM = 0x5D2E
 """Extra seed word: the randomizer draws from its own stream, so turning DR on changes no other draw."""

@@ -51,12 +51,14 @@ TOP_LEVEL = {
     "bench": "app", "sim2real": "app",
 }
 SUBPACKAGES = {"sim", "tasks", "models", "data", "rl", "pretrain"}
+# Inside models/, lowest first (the module docstring).
+MODEL_ORDER = ["vtdexmanip.models", "vtdexmanip.models.augment", "vtdexmanip.models.methods",
+               "vtdexmanip.models.checkpoints", "vtdexmanip.models.mae_blocks", "vtdexmanip.models.mae",
+               "vtdexmanip.models.mae_io", "vtdexmanip.models.vt_mae", "vtdexmanip.models.vision_backbones",
+               "vtdexmanip.models.vision", "vtdexmanip.models.encoders"]
 # Inside tasks/, a task module may only use these (never a sibling task).
-MODEL_ORDER = ["vtdexmanip.models", "vtdexmanip.models.augment", "vtdexmanip.models.methods", "vtdexmanip.models.checkpoints",
-               "vtdexmanip.models.mae_blocks", "vtdexmanip.models.mae", "vtdexmanip.models.mae_io",
-               "vtdexmanip.models.vt_mae", "vtdexmanip.models.vision_backbones", "vtdexmanip.models.vision",
-               "vtdexmanip.models.encoders"]
-TASK_SHARED = {"vtdexmanip.tasks", "vtdexmanip.tasks.base", "vtdexmanip.tasks.common", "vtdexmanip.tasks.registry"}
+TASK_SHARED = {"vtdexmanip.tasks", "vtdexmanip.tasks.contract", "vtdexmanip.tasks.arrays", "vtdexmanip.tasks.base",
+               "vtdexmanip.tasks.rotation", "vtdexmanip.tasks.common", "vtdexmanip.tasks.registry"}
 
 
 def layer_of(module: str) -> str:

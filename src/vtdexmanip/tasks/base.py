@@ -1,27 +1,19 @@
-"""The task contract and the batched environment every task runs in.
+"""The batched environment every task runs in.
 
-A task (one file under `tasks/`) supplies its config, a scene builder per object, the
-reset, reward terms as named functions and its success / termination rule. `VTDexEnv`
-does the rest for all tasks alike: it compiles one model per object, steps all envs with
-one `mujoco.batch.Batch` call per policy step, maps actions to joint targets, builds the
-observation groups (proprio, tactile bits, tactile forces, privileged state), latches
-success, scales, logs and sums the reward terms, resets finished envs in the same step,
-and recovers from unstable simulations.
-
-Rewards: a task returns its own terms unscaled (`Task.reward_terms`); the env adds the two
-terms every task shares ("action": minus the squared action, "success": 1 while success is
-latched), multiplies each term by the task config's ``reward_scales[name]`` and sums them in
-the order of that dict. A task config holds ``episode_length`` and ``reward_scales``.
+`VTDexEnv` does for all tasks alike what the task contract (`tasks/contract.py`: `Task`, `EnvConfig`, the
+shared reward terms) leaves to it: it compiles one model per object, steps all envs with one batched
+physics call per policy step, maps actions to joint targets, builds the observation groups (proprio,
+tactile bits, tactile forces, privileged state), latches success, scales, logs and sums the reward terms,
+resets finished envs in the same step, and recovers from unstable simulations. Its step, reset and state
+code is written once for numpy arrays and torch tensors; the few operations that differ between the two
+are its array back end's (`tasks/arrays.py`).
 """
 
 from __future__ import annotations
 
-import warnings
-from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -29,162 +21,12 @@ from gymnasium.vector.utils import batch_space
 from ..sim.backend import make_sim
 from ..sim.hand import NUM_PADS, hand_names
 from ..sim.user_objects import distinct_names
-from ..tactile import TactileConfig, TactileModel
-from ..xp import float_array, namespace
-
-PROPRIO_CLIP = 5.0
-VEL_SCALE = 0.2
-MAX_QVEL = 1.0e3  # rad/s or m/s; beyond this a simulation counts as unstable
-
-
-@dataclass
-class EnvConfig:
-    num_envs: int = 16
-    split: str = "seen"
-    objects: tuple[str, ...] | None = None
-    """Object names to use instead of the whole split (env i runs objects[i % len])."""
-    seed: int = 0
-    nthread: int = 0
-    """Threads for batched stepping; 0 = all cores."""
-    timestep: float = 1.0 / 120.0
-    substeps: int = 2
-    """Physics steps per policy step: timestep x substeps = 1/60 s, the benchmark's rate."""
-    tactile: TactileConfig = field(default_factory=TactileConfig)
-    reset_noise: bool = True
-    camera: str | None = None
-    """None: no images (state-only methods never pay for rendering); else "ego", "arm" or "third"."""
-    image_size: int = 224
-    render_workers: int = 0
-    """0 renders in this process; k > 0 spreads rendering over k worker processes (one GL context each)."""
-    action_ema: float = 1.0
-    """Joint-target smoothing: target = a * new + (1 - a) * previous target; 1 = off (the benchmark)."""
-    backend: str = "cpu"
-    """Physics back end: "cpu" (C MuJoCo, `mujoco.batch`) or "warp" (MuJoCo Warp); see `sim/backend.py`."""
-    device: str | None = None
-    """Device of the warp back end ("cpu", "cuda:0"; None: Warp's default); the cpu back end takes None / "cpu"."""
-    renderer: str = "auto"
-    """Camera images: "egl" (OpenGL, `sim.render.BatchRenderer`), "warp" (MuJoCo Warp's ray-traced batch
-    renderer on the warp back end's device, `sim.warp_render`), or "auto": warp on the warp back end, else egl."""
-    warp_nconmax: int = 48
-    """warp back end: contacts allocated per world (one buffer per structure group)."""
-    warp_njmax: int | None = None
-    """warp back end: constraint rows per world (None: nv + 4 * warp_nconmax + 32)."""
-    array_backend: str = "numpy"
-    """What the task code computes on: "numpy" (host arrays, every back end) or "torch" (the warp back end's
-    device state as torch tensors, nothing through host memory per step; tasks that declare it in
-    `Task.array_backends`; camera images from the warp renderer, not "egl"): actions, observations (images
-    included), rewards, flags and reward terms are then torch tensors on the Warp device. See `VTDexEnv`."""
-
-
-ARRAY_BACKENDS = ("numpy", "torch")
-
-RESET_STREAM = 0x5E7
-"""Seed-sequence key of the torch mode's reset generator (`VTDexEnv.reset_rng`), apart from the tactile noise's."""
-
-
-SHARED_TERMS = ("action", "success")
-"""Reward terms the env computes for every task; a task uses one by giving it a scale in ``reward_scales``."""
-
-
-def action_term(actions: np.ndarray) -> np.ndarray:
-    """Minus the squared action, summed over the action dimensions (numpy arrays or torch tensors, vtdexmanip.xp)."""
-    xp = namespace(actions)
-    return -xp.sum(float_array(actions, xp) ** 2, axis=1)
-
-
-def success_term(success: np.ndarray) -> np.ndarray:
-    """1 while success is latched, else 0 (float64, a new array; numpy arrays or torch tensors)."""
-    xp = namespace(success)
-    return xp.astype(xp.asarray(success), xp.float64)
-
-
-class _FromConfig:
-    """A task attribute read from its config: ``task.config.<name>`` on an instance, the default config's
-    value on the class (so that ``BottleCapTask.episode_length`` still answers). Not settable: change the
-    config instead, so that there is one source."""
-
-    def __set_name__(self, owner, name):
-        self.name = name
-
-    def __get__(self, obj, cls=None):
-        config = obj.config if obj is not None else cls.default_config()
-        return getattr(config, self.name)
-
-    def __set__(self, obj, value):
-        raise AttributeError(f"{type(obj).__name__}.{self.name} comes from the task config: set "
-                             f"config.{self.name} instead")
-
-
-class Task:
-    """Base class of a task. Subclasses fill the class attributes and the hooks.
-
-    The task's config (a dataclass) must have ``episode_length`` (policy steps) and ``reward_scales``
-    (term name -> scale, one entry per term of `reward_terms` plus any of `SHARED_TERMS` used).
-    """
-
-    name: ClassVar[str]
-    gym_id: ClassVar[str]
-    title: ClassVar[str]
-    episode_length = _FromConfig()
-    """Policy steps per episode: ``config.episode_length``."""
-    hand_prefixes: ClassVar[tuple[str, ...]] = ("rh/",)
-    tactile_hand: ClassVar[str] = "rh/"
-    progress_label: ClassVar[str] = "progress"
-    sim_outputs: ClassVar[tuple[str, ...]] = ("site_xpos",)
-    """MjData output fields the task reads through env.sim[...] (each is copied after every step)."""
-    actor_privileged: ClassVar[bool] = False
-    """True where the original benchmark fed privileged state to the actor (hand-over); runs may turn it off."""
-    reward_only_fields: ClassVar[tuple[str, ...]] = ("reward_scales",)
-    """Config fields that enter only the reward (never the physics, observations, success or termination): a
-    run trained with these changed (`vtdex train --task-set`) still solves the task as the benchmark defines
-    it, so it may stand as a calibration card's feasibility controller."""
-    array_backends: ClassVar[tuple[str, ...]] = ("numpy",)
-    """`EnvConfig.array_backend` values the task's state reads, rewards, success, termination and observation
-    code run on ("torch": they go through `vtdexmanip.xp` and the env's `on_device` constants)."""
-
-    def __init__(self, config: Any = None):
-        self.config = config if config is not None else self.default_config()
-
-    # -- to be provided by each task ---------------------------------------------------------
-    @classmethod
-    def default_config(cls):  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def objects(self, split: str) -> tuple:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def build_spec(self, obj, env_config: EnvConfig) -> mujoco.MjSpec:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def setup(self, env: "VTDexEnv") -> None:
-        """Resolve model addresses once the env's models are compiled."""
-
-    def reset(self, env: "VTDexEnv", ids: np.ndarray) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def privileged(self, env: "VTDexEnv") -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def reward_terms(self, env: "VTDexEnv") -> dict[str, np.ndarray]:  # pragma: no cover - abstract
-        """The task's own reward terms, unscaled, by name (the env adds the `SHARED_TERMS` and scales all)."""
-        raise NotImplementedError
-
-    def success(self, env: "VTDexEnv") -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def terminated(self, env: "VTDexEnv") -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def progress(self, env: "VTDexEnv") -> np.ndarray:
-        """A per-env task progress value whose per-episode maximum is logged."""
-        return np.zeros(env.num_envs)
-
-    def object_names(self, split: str) -> list[str]:
-        return [o.name for o in self.objects(split)]
-
-    def user_object(self, path: str):
-        """An object of this task's family built around a user mesh / MJCF file (see `sim/user_objects.py`)."""
-        raise NotImplementedError(f"task {self.name!r} does not accept user objects yet")
+from ..tactile import TactileModel
+from ..xp import namespace
+from .arrays import MAX_QVEL, DeviceArrays, HostArrays  # noqa: F401  (MAX_QVEL: importable from here too)
+# the task contract, importable from here too (task files take EnvConfig, Task and VTDexEnv from this module)
+from .contract import (ARRAY_BACKENDS, PROPRIO_CLIP, SHARED_TERMS, VEL_SCALE, EnvConfig, Task,  # noqa: F401
+                       action_term, success_term)
 
 
 _LAYOUT_FIELDS = ("nq", "nv", "nu", "nbody", "ngeom", "nsite", "nsensordata", "nmocap", "njnt", "ntendon")
@@ -276,21 +118,14 @@ class VTDexEnv(VectorEnv):
             warp_options["arrays"] = "torch"
         self.sim = make_sim(cfg.backend, models, nthread=cfg.nthread, outputs=tuple(task.sim_outputs),
                             device=cfg.device, **warp_options)
+        self._arrays = DeviceArrays(self) if self._device_mode else HostArrays(self)
         self.model = self.object_models[0]
 
         self._resolve_hand()
         self.rng = np.random.default_rng(cfg.seed)
-        self.reset_rng = self._reset_generator(cfg.seed)
-        self.tactile_model = TactileModel(self.num_envs, NUM_PADS, cfg.tactile, rng=self._tactile_rng(cfg.seed))
-        if self._device_mode:
-            self._init_device_buffers()
-        else:
-            self.progress_buf = np.zeros(self.num_envs, dtype=np.int64)
-            self.success_buf = np.zeros(self.num_envs, dtype=bool)
-            self.episode_return = np.zeros(self.num_envs)
-            self.episode_progress_max = np.zeros(self.num_envs)
-            self.last_actions = np.zeros((self.num_envs, self.num_actions), dtype=np.float32)
-            self._warnings = np.zeros(self.num_envs)
+        self.reset_rng = self._arrays.reset_generator(cfg.seed)
+        self.tactile_model = TactileModel(self.num_envs, NUM_PADS, cfg.tactile, rng=self._arrays.tactile_rng(cfg.seed))
+        self._arrays.init_buffers()
         self.unstable_resets = 0
         task.setup(self)
         self.sim.forward()
@@ -359,87 +194,29 @@ class VTDexEnv(VectorEnv):
         array_backend "numpy" `np.asarray(x)` (`x` itself for an array); with "torch" a tensor on the sim's
         device: integers int64, booleans bool, floating values in the state's dtype (float32), or `dtype`
         (a torch dtype). A host -> device copy: not for per-step data (a tensor on the device stays there)."""
-        if self._device_mode:
-            import torch
-
-            if isinstance(x, torch.Tensor):  # reset ids from the step: already on the device, no host copy
-                if dtype is None:
-                    dtype = x.dtype if x.dtype in (torch.bool, torch.int64) or x.is_floating_point() else torch.int64
-                return x.to(device=self.sim.qpos.device, dtype=dtype)
-        a = np.asarray(x)
-        if not self._device_mode:
-            return a
-        import torch
-
-        if dtype is None:
-            dtype = torch.bool if a.dtype == bool else torch.int64 if a.dtype.kind in "iu" else self.sim.qpos.dtype
-        return torch.as_tensor(a, device=self.sim.qpos.device).to(dtype)
+        return self._arrays.on_device(x, dtype)
 
     def reset_constant(self, x):
         """A host constant of the reset code (per-env start poses, joint limits) where that code computes:
         numpy `np.asarray(x)` (the array itself); "torch" a tensor on the device, floating values in float64
         (the reset code computes in float64 in both modes and the state's dtype rounds once, on writing)."""
-        if not self._device_mode:
-            return np.asarray(x)
-        import torch
-
-        return self.on_device(x, torch.float64 if np.asarray(x).dtype.kind == "f" else None)
+        return self._arrays.reset_constant(x)
 
     def to_state(self, x):
         """A value the reset code computed (float64), in the state's dtype for writing into it: numpy `x`
         itself (the host state is float64); "torch" the tensor cast to the state's float32 (torch's index
         assignment needs equal dtypes; the float64 result rounds once, as the numpy path's values did when
         they were uploaded)."""
-        return x if not self._device_mode else x.to(self.sim.qpos.dtype)
+        return self._arrays.to_state(x)
 
     def reset_zeros(self, shape):
         """float64 zeros of `shape` where the reset code computes (numpy: ``np.zeros(shape)``)."""
-        if not self._device_mode:
-            return np.zeros(shape)
-        import torch
-
-        return torch.zeros(shape, dtype=torch.float64, device=self.sim.qpos.device)
+        return self._arrays.reset_zeros(shape)
 
     def uniform(self, low: float, high: float, shape) -> np.ndarray:
         """Reset noise U[low, high) of `shape` (float64): numpy ``self.rng.uniform(low, high, size=shape)``, the
-        numpy path's draws as before; "torch" from `reset_rng` on the device (other draws, same distribution)."""
-        if not self._device_mode:
-            return self.rng.uniform(low, high, size=shape)
-        import torch
-
-        u = torch.rand(tuple(shape), generator=self.reset_rng, dtype=torch.float64, device=self.sim.qpos.device)
-        return low + (high - low) * u
-
-    def _reset_generator(self, seed: int):
-        """The reset noise source: the env's numpy Generator, or in "torch" mode a torch.Generator on the device,
-        seeded from `seed` through its own stream (not the tactile noise's generator, which takes `seed` itself)."""
-        if not self._device_mode:
-            return self.rng
-        import torch
-
-        stream = np.random.SeedSequence([int(seed), RESET_STREAM]).generate_state(1, np.uint64)[0]
-        return torch.Generator(device=self.sim.qpos.device).manual_seed(int(stream >> np.uint64(1)))
-
-    def _tactile_rng(self, seed: int):
-        """The tactile noise source: the env's numpy Generator, or in "torch" mode (with noise) a
-        torch.Generator on the device seeded with `seed`."""
-        if not self._device_mode or self.cfg.tactile.noise_std <= 0:
-            return self.rng
-        import torch
-
-        return torch.Generator(device=self.sim.qpos.device).manual_seed(int(seed))
-
-    def _init_device_buffers(self) -> None:
-        import torch
-
-        n, dev = self.num_envs, self.sim.qpos.device
-        self.progress_buf = torch.zeros(n, dtype=torch.int64, device=dev)
-        self.success_buf = torch.zeros(n, dtype=torch.bool, device=dev)
-        self.episode_return = torch.zeros(n, dtype=torch.float64, device=dev)
-        self.episode_progress_max = torch.zeros(n, dtype=torch.float64, device=dev)
-        self.last_actions = torch.zeros((n, self.num_actions), dtype=torch.float32, device=dev)
-        self._warnings = torch.zeros(n, dtype=torch.float64, device=dev)
-        self.tactile_model.state = torch.zeros((n, NUM_PADS), dtype=torch.bool, device=dev)
+        env's numpy Generator; "torch" from `reset_rng` on the device (other draws, same distribution)."""
+        return self._arrays.uniform(low, high, shape)
 
     # -- model addresses --------------------------------------------------------------------
     def _resolve_hand(self) -> None:
@@ -488,97 +265,37 @@ class VTDexEnv(VectorEnv):
                               for p, (pos, quat) in self.mocap_home.items()}
         if self._device_mode:  # float64 mount positions of the last reset (`place_mount`)
             self._mount_pos64 = {p: self.reset_constant(pos).clone() for p, (pos, _quat) in self.mocap_home.items()}
-        if self._device_mode:  # targets in float64, as on the numpy path: both write the same float32 controls
-            import torch
-
-            self._ctrl_lo_d = self.on_device(self.ctrl_lo, torch.float64)
-            self._ctrl_hi_d = self.on_device(self.ctrl_hi, torch.float64)
+        # where the step computes the targets: float64 in both modes, so both write the same float32 controls
+        self._ctrl_lo_d, self._ctrl_hi_d = self.reset_constant(self.ctrl_lo), self.reset_constant(self.ctrl_hi)
 
     # -- gymnasium API -------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-            self.reset_rng = self._reset_generator(seed)
-            self.tactile_model.rng = self._tactile_rng(seed)
+            self.reset_rng = self._arrays.reset_generator(seed)
+            self.tactile_model.rng = self._arrays.tactile_rng(seed)
         self._reset_envs(np.arange(self.num_envs))
         self._obs = self._observe()
         return self._copy_obs(self._obs), {}
 
     def step(self, actions):
-        if self._device_mode:
-            return self._step_device(actions)
-        actions = self._check_actions(actions)
-        self.last_actions[:] = actions
-        targets = self.ctrl_lo + 0.5 * (actions + 1.0) * (self.ctrl_hi - self.ctrl_lo)
-        if self.cfg.action_ema < 1.0:  # the previous target is the reset pose right after a reset
-            a = self.cfg.action_ema
-            targets = a * targets + (1.0 - a) * self.sim.ctrl[:, self.act_ids]
-        self.sim.ctrl[:, self.act_ids] = targets
-        self.sim.step(self.cfg.substeps)
-        unstable = self._unstable()
-        self.progress_buf += 1
-
-        self.success_buf |= self.task.success(self) & ~unstable  # latched before the reward reads it
-        terms = self.reward_terms()
-        reward = np.sum(list(terms.values()), axis=0) if terms else np.zeros(self.num_envs)
-        reward = np.where(unstable, 0.0, reward)
-        terminated = self.task.terminated(self) & ~unstable
-        truncated = (self.progress_buf >= self.episode_length) | unstable
-        self.episode_return += reward
-        self.episode_progress_max = np.maximum(self.episode_progress_max, self.task.progress(self))
-
-        obs = self._observe()
-        done = terminated | truncated
-        info: dict[str, Any] = {
-            "reward_terms": terms,
-            "success": self.success_buf.copy(),
-            "unstable": unstable,
-            "unstable_resets": self.unstable_resets,
-        }
-        if done.any():
-            ids = np.flatnonzero(done)
-            info["final_obs"] = self._copy_obs(obs)
-            info["_final_obs"] = done.copy()
-            info["episode"] = {
-                "ids": ids,
-                "return": self.episode_return[ids].copy(),
-                "length": self.progress_buf[ids].copy(),
-                "success": self.success_buf[ids].copy(),
-                "progress_max": self.episode_progress_max[ids].copy(),
-                "object": self.object_index[ids].copy(),
-                "unstable": unstable[ids].copy(),
-            }
-            self._reset_envs(ids)
-            fresh = self._observe(ids)
-            for key in obs:
-                obs[key][ids] = fresh[key]
-        self._obs = obs
-        self._last_episode = info.get("episode")
-        return self._copy_obs(obs), reward.astype(np.float32), terminated, truncated, info
-
-    def _step_device(self, actions):
-        """`step` with array_backend "torch": the same sequence on device tensors (see the class docstring)."""
-        actions = self._check_actions_device(actions)
+        arrays = self._arrays
+        actions = arrays.check_actions(actions)
         self.last_actions[:] = actions
         targets = self._ctrl_lo_d + 0.5 * (actions + 1.0) * (self._ctrl_hi_d - self._ctrl_lo_d)
         ctrl = self.sim.ctrl
-        if self.cfg.action_ema < 1.0:
+        if self.cfg.action_ema < 1.0:  # the previous target is the reset pose right after a reset
             a = self.cfg.action_ema
-            targets = a * targets + (1.0 - a) * ctrl[:, self._act_ids_d].to(targets.dtype)
-        ctrl[:, self._act_ids_d] = targets.to(ctrl.dtype)
+            targets = a * targets + (1.0 - a) * arrays.cast(ctrl[:, self._act_ids_d], targets)
+        ctrl[:, self._act_ids_d] = arrays.cast(targets, ctrl)
         self.sim.step(self.cfg.substeps)
-        unstable = self._unstable_device()
+        unstable = arrays.unstable()
         self.progress_buf += 1
 
         xp = namespace(unstable)
-        self.success_buf |= self.task.success(self) & ~unstable
+        self.success_buf |= self.task.success(self) & ~unstable  # latched before the reward reads it
         terms = self.reward_terms()
-        reward = None
-        for value in terms.values():
-            reward = value if reward is None else reward + value
-        if reward is None:
-            reward = xp.zeros(self.num_envs, dtype=xp.float32, device=unstable.device)
-        reward = xp.where(unstable, 0.0, reward)
+        reward = xp.where(unstable, 0.0, arrays.reward_sum(terms))
         terminated = self.task.terminated(self) & ~unstable
         truncated = (self.progress_buf >= self.episode_length) | unstable
         self.episode_return += reward
@@ -592,23 +309,23 @@ class VTDexEnv(VectorEnv):
             "unstable": unstable,
             "unstable_resets": self.unstable_resets,
         }
-        if bool(xp.any(done)):  # a scalar read: info["episode"] exists only in steps in which an episode ended
-            rows = xp.reshape(xp.nonzero(done)[0], (-1,))
+        if bool(xp.any(done)):  # torch: a scalar read; info["episode"] exists only in steps in which an episode ended
+            ids = xp.reshape(xp.nonzero(done)[0], (-1,))
             info["final_obs"] = self._copy_obs(obs)
             info["_final_obs"] = xp.asarray(done, copy=True)
             info["episode"] = {
-                "ids": rows,
-                "return": self.episode_return[rows],
-                "length": self.progress_buf[rows],
-                "success": self.success_buf[rows],
-                "progress_max": self.episode_progress_max[rows],
-                "object": self._object_index_d[rows],
-                "unstable": unstable[rows],
+                "ids": ids,
+                "return": self.episode_return[ids],
+                "length": self.progress_buf[ids],
+                "success": self.success_buf[ids],
+                "progress_max": self.episode_progress_max[ids],
+                "object": self._object_index_d[ids],
+                "unstable": unstable[ids],
             }
-            self._reset_envs(rows)  # on the device (the class docstring)
-            fresh = self._observe(rows)
+            self._reset_envs(ids)  # torch: on the device (the class docstring)
+            fresh = self._observe(ids)
             for key in obs:
-                obs[key][rows] = fresh[key]
+                obs[key][ids] = fresh[key]
         self._obs = obs
         self._last_episode = info.get("episode")
         return self._copy_obs(obs), xp.astype(reward, xp.float32), terminated, truncated, info
@@ -645,94 +362,23 @@ class VTDexEnv(VectorEnv):
         self.sim = None
 
     # -- internals ------------------------------------------------------------------------------
-    def _check_actions(self, actions) -> np.ndarray:
-        a = np.asarray(actions, dtype=np.float64)
-        expected = (self.num_envs, self.num_actions)
-        if a.shape != expected:
-            raise ValueError(f"{self.task.name}: actions must have shape {expected} (num_envs, num_actions), "
-                             f"got {a.shape}")
-        bad = ~np.isfinite(a).all(axis=1)
-        if bad.any():
-            raise ValueError(f"{self.task.name}: actions contain NaN or inf in env(s) "
-                             f"{np.flatnonzero(bad)[:10].tolist()}; the policy produced non-finite outputs "
-                             "(check for a diverged network or NaN observations)")
-        return np.clip(a, -1.0, 1.0)
+    def _check_actions(self, actions):
+        """`actions` checked (shape, finite) and clipped to [-1, 1], in float64."""
+        return self._arrays.check_actions(actions)
 
-    def _check_actions_device(self, actions):
-        import torch
-
-        device = self.sim.qpos.device
-        if not isinstance(actions, torch.Tensor):
-            raise TypeError(f"{self.task.name}: array_backend 'torch' takes actions as a torch tensor on {device} "
-                            f"(torch.as_tensor(actions, device={str(device)!r})), got {type(actions).__name__}")
-        if actions.device != device:
-            raise ValueError(f"{self.task.name}: actions are on {actions.device}, the env's state on {device}")
-        expected = (self.num_envs, self.num_actions)
-        if tuple(actions.shape) != expected:
-            raise ValueError(f"{self.task.name}: actions must have shape {expected} (num_envs, num_actions), "
-                             f"got {tuple(actions.shape)}")
-        a = actions.to(torch.float64)
-        finite = torch.isfinite(a).all(dim=1)
-        if not bool(finite.all()):  # a scalar read per step
-            bad = np.flatnonzero(~finite.cpu().numpy())
-            raise ValueError(f"{self.task.name}: actions contain NaN or inf in env(s) {bad[:10].tolist()}; the "
-                             "policy produced non-finite outputs (check for a diverged network or NaN observations)")
-        return torch.clamp(a, -1.0, 1.0)
-
-    def _unstable_device(self):
-        """`_unstable` on device tensors: one scalar read per step; the rare reset of unstable worlds is device-side."""
-        qpos, qvel = self.sim.qpos, self.sim.qvel
-        xp = namespace(qpos)
-        counts = self.sim.warning_counts()
-        bad = ~xp.all(xp.isfinite(qpos), axis=1) | ~xp.all(xp.isfinite(qvel), axis=1)
-        bad = bad | xp.any(xp.abs(qvel) > MAX_QVEL, axis=1) | (counts > self._warnings) | self.sim.failed
-        if not bool(xp.any(bad)):
-            return bad
-        self._warnings = xp.astype(counts, xp.float64)
-        ids = np.flatnonzero(bad.cpu().numpy())
-        self.unstable_resets += len(ids)
-        warnings.warn(f"{self.task.name}: {len(ids)} unstable simulation(s) {ids[:10].tolist()} were reset (total "
-                      f"{self.unstable_resets}); if this repeats, lower the timestep (warp: or raise "
-                      "EnvConfig.warp_nconmax / warp_njmax)", RuntimeWarning, stacklevel=3)
-        self.sim.reset(ids)
-        self.sim.forward(ids)
-        return bad
-
-    def _unstable(self) -> np.ndarray:
-        qpos, qvel = self.sim.qpos, self.sim.qvel
-        counts = self.sim.warning_counts()
-        peak = np.abs(qvel).max() if qvel.size else 0.0
-        if (peak <= MAX_QVEL and np.isfinite(qpos.sum()) and not (counts > self._warnings).any()
-                and not self.sim.failed.any()):
-            return np.zeros(self.num_envs, dtype=bool)  # the common case, without per-env reductions
-        bad = ~np.isfinite(qpos).all(axis=1) | ~np.isfinite(qvel).all(axis=1) | (np.abs(qvel) > MAX_QVEL).any(axis=1)
-        bad |= (counts > self._warnings) | self.sim.failed
-        self._warnings = counts.astype(float)
-        if bad.any():
-            n = int(bad.sum())
-            self.unstable_resets += n
-            warnings.warn(f"{self.task.name}: {n} unstable simulation(s) {np.flatnonzero(bad)[:10].tolist()} "
-                          f"were reset (total {self.unstable_resets}); if this repeats, lower the timestep",
-                          RuntimeWarning, stacklevel=3)
-            # make the state finite before any reward or observation reads it
-            self.sim.reset(np.flatnonzero(bad))
-            self.sim.forward(np.flatnonzero(bad))
-        return bad
-
-    def _reset_envs(self, ids: np.ndarray) -> None:
-        if self._device_mode:
-            self._reset_envs_device(self.on_device(ids))
-            return
-        ids = np.asarray(ids)
-        self._reset_sim_rows(ids)
-        self.sim.forward(ids)
-        self._warnings[ids] = self.sim.warning_counts()[ids]
-        self.progress_buf[ids] = 0
-        self.success_buf[ids] = False
-        self.episode_return[ids] = 0.0
-        self.episode_progress_max[ids] = 0.0
-        self.last_actions[ids] = 0.0
-        self.tactile_model.reset(ids)
+    def _reset_envs(self, ids) -> None:
+        """Reset the envs `ids` (numpy ids, or in "torch" mode an index tensor on the device): the sim state,
+        then the forward and the buffers; no host copy in "torch" mode."""
+        rows = self._arrays.rows(ids)
+        self._reset_sim_rows(rows)
+        self.sim.forward(rows)
+        self._warnings[rows] = self._arrays.cast(self.sim.warning_counts()[rows], self._warnings)
+        self.progress_buf[rows] = 0
+        self.success_buf[rows] = False
+        self.episode_return[rows] = 0.0
+        self.episode_progress_max[rows] = 0.0
+        self.last_actions[rows] = 0.0
+        self.tactile_model.reset(rows)
 
     def _reset_sim_rows(self, ids) -> None:
         """The sim state of a reset: model defaults, hand mounts at home, then the task's reset (numpy arrays
@@ -752,20 +398,6 @@ class VTDexEnv(VectorEnv):
         self.sim.mocap_quat[ids, m] = self.to_state(quat)
         if self._device_mode:
             self._mount_pos64[prefix][ids] = pos
-
-    def _reset_envs_device(self, rows) -> None:
-        """array_backend "torch": the reset of the envs `rows` (int64 tensor on the device) on the device state,
-        then the forward and the buffers; no host copy."""
-        sim = self.sim
-        self._reset_sim_rows(rows)
-        sim.forward(rows)
-        self._warnings[rows] = sim.warning_counts()[rows].to(self._warnings.dtype)
-        self.progress_buf[rows] = 0
-        self.success_buf[rows] = False
-        self.episode_return[rows] = 0.0
-        self.episode_progress_max[rows] = 0.0
-        self.last_actions[rows] = 0.0
-        self.tactile_model.reset(rows)
 
     def hand_state_reset(self, ids, q_interval: float, v_interval: float, signed: bool = False) -> None:
         """The benchmark's hand reset: q = interval * (lo + (hi - lo) * U), qdot = v_interval * U[-1, 1].
@@ -880,27 +512,7 @@ class VTDexEnv(VectorEnv):
 
     def set_state(self, state: dict[str, Any]) -> None:
         self.sim.set_state(state["sim"])
-        if self._device_mode:
-            self._set_state_device(state)
-            return
-        self.progress_buf[:] = state["progress"]
-        self.success_buf[:] = state["success"]
-        self.episode_return[:] = state["episode_return"]
-        self.episode_progress_max[:] = state["episode_progress_max"]
-        self.last_actions[:] = state["last_actions"]
-        self.tactile_model.state[:] = state["tactile_state"]
-        self.rng.bit_generator.state = state["rng"]
-        self.unstable_resets = state["unstable_resets"]
-        self._warnings = self.sim.warning_counts().astype(float)
-        if state.get("obs") is not None:
-            self._obs = self._copy_obs(state["obs"])
-
-    def _set_state_device(self, state: dict[str, Any]) -> None:
-        import torch
-
-        def load(dst, value):
-            dst.copy_(torch.as_tensor(np.asarray(value)))
-
+        load = self._arrays.load
         load(self.progress_buf, state["progress"])
         load(self.success_buf, state["success"])
         load(self.episode_return, state["episode_return"])
@@ -908,14 +520,11 @@ class VTDexEnv(VectorEnv):
         load(self.last_actions, state["last_actions"])
         load(self.tactile_model.state, state["tactile_state"])
         self.rng.bit_generator.state = state["rng"]
-        if "tactile_rng" in state and isinstance(self.tactile_model.rng, torch.Generator):
-            self.tactile_model.rng.set_state(state["tactile_rng"])
-        if "reset_rng" in state:
-            self.reset_rng.set_state(state["reset_rng"])
+        self._arrays.load_generators(state)
         self.unstable_resets = state["unstable_resets"]
-        self._warnings = self.sim.warning_counts().to(torch.float64)
+        self._warnings = self._arrays.warning_floats()
         if state.get("obs") is not None:
-            self._obs = {k: self.on_device(v, torch.as_tensor(np.asarray(v)).dtype) for k, v in state["obs"].items()}
+            self._obs = self._arrays.obs_from_host(state["obs"])
 
 
 def _host_copy(x):

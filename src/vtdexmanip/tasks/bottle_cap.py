@@ -20,10 +20,11 @@ from ..sim import scene
 from ..sim.hand import PAD_NAMES, attach_hand, hand_names
 from ..sim.objects.bottles import Bottle, bottles
 from ..sim.user_bottles import UserBottle, load_user_bottle
-from .base import EnvConfig, Task, VTDexEnv
+from .base import EnvConfig, VTDexEnv
 from ..xp import namespace
 from .common import (angle_term, check_placement, part_offsets, shift_new_bodies, tip_height_term,
                      top_level_bodies)
+from .rotation import RotationTask, turning_state
 
 
 @dataclass
@@ -61,7 +62,7 @@ class BottleCapConfig:
     hand_root_noise: float = 0.01
 
 
-class BottleCapTask(Task):
+class BottleCapTask(RotationTask):
     name = "bottle_cap"
     gym_id = "VTDex-BottleCap-v0"
     title = "BottleCap Turning"
@@ -181,26 +182,17 @@ class BottleCapTask(Task):
             "tip_height": tip_height_term(env.tip_positions()[:, :, 2], self.cap_center_z),
         }
 
-    def success(self, env: VTDexEnv) -> np.ndarray:
-        return self.cap_angle(env) > self.config.success_angle
-
-    def terminated(self, env: VTDexEnv) -> np.ndarray:
-        return self.cap_angle(env) > self.config.terminate_angle
-
-    def progress(self, env: VTDexEnv) -> np.ndarray:
-        theta = self.cap_angle(env)
-        return namespace(theta).asarray(theta, copy=True)
+    def angle(self, env: VTDexEnv) -> np.ndarray:
+        """The turning angle whose thresholds are success and termination (`RotationTask`): the cap's."""
+        return self.cap_angle(env)
 
     def privileged(self, env: VTDexEnv) -> np.ndarray:
         """(N, 10): angle, scaled velocity, sin, cos, any pad on the cap, tip heights above the cap's centre
         (numpy float64, or tensors in the state's dtype)."""
         theta, dtheta = self.cap_angle(env), self.cap_velocity(env)
         tips = env.tip_positions()
-        xp = namespace(theta)
-        touching = xp.any(self.pads_on_cap(env), axis=1, keepdims=True)
-        return xp.concat([
-            theta[:, None], 0.2 * dtheta[:, None], xp.sin(theta)[:, None], xp.cos(theta)[:, None],
-            xp.astype(touching, theta.dtype if xp is not np else np.float64),
+        return namespace(theta).concat([
+            *turning_state(theta, dtheta, self.pads_on_cap(env)),
             tips[:, :, 2] - self.cap_center_z[:, None],
         ], axis=1)
 

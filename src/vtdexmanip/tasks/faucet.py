@@ -25,9 +25,10 @@ from ..sim.hand import PAD_NAMES, attach_hand, hand_names
 from ..sim.objects.faucets import NUM_ARMS, SEEN_FAUCETS, Faucet, faucets
 from ..sim.quat import quat_rotate_inverse
 from ..xp import namespace
-from .base import EnvConfig, Task, VTDexEnv
+from .base import EnvConfig, VTDexEnv
 from .common import (angle_term, check_placement, mount_homes, part_offsets, place_hands, shift_new_bodies,
                      tip_height_term, top_level_bodies)
+from .rotation import RotationTask, turning_state
 
 CYLINDER = mujoco.mjtGeom.mjGEOM_CYLINDER
 CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
@@ -109,7 +110,7 @@ class UserFaucet:
         return self.tap.column_height + 2.0 * self.half_height
 
 
-class FaucetTask(Task):
+class FaucetTask(RotationTask):
     sim_outputs = ("site_xpos", "xpos", "xquat")
     name = "faucet"
     gym_id = "VTDex-Faucet-v0"
@@ -293,15 +294,9 @@ class FaucetTask(Task):
             "tip_height": tip_height_term(env.tip_positions()[:, :, 2], self.grip_z),
         }
 
-    def success(self, env: VTDexEnv) -> np.ndarray:
-        return self.handle_angle(env) > self.config.success_angle
-
-    def terminated(self, env: VTDexEnv) -> np.ndarray:
-        return self.handle_angle(env) > self.config.terminate_angle
-
-    def progress(self, env: VTDexEnv) -> np.ndarray:
-        theta = self.handle_angle(env)
-        return namespace(theta).asarray(theta, copy=True)
+    def angle(self, env: VTDexEnv) -> np.ndarray:
+        """The turning angle whose thresholds are success and termination (`RotationTask`): the handle's."""
+        return self.handle_angle(env)
 
     def privileged(self, env: VTDexEnv) -> np.ndarray:
         """theta, 0.2 dtheta, sin, cos, touching, grip point in the palm frame (3), tips - grip point (15)
@@ -312,10 +307,8 @@ class FaucetTask(Task):
         palm_quat = env.sim["xquat"][:, self.palm_body]
         tips = env.tip_positions()
         xp = namespace(theta)
-        touching = xp.any(self.pads_on_handle(env), axis=1, keepdims=True)
         return xp.concat([
-            theta[:, None], 0.2 * dtheta[:, None], xp.sin(theta)[:, None], xp.cos(theta)[:, None],
-            xp.astype(touching, theta.dtype if xp is not np else np.float64),
+            *turning_state(theta, dtheta, self.pads_on_handle(env)),
             quat_rotate_inverse(palm_quat, grip - palm_pos),
             xp.reshape(tips - grip[:, None, :], (env.num_envs, -1)),
         ], axis=1)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 import math
 
-from .base import Task
+from .contract import Task
 
 TASK_MODULES: dict[str, str] = {
     "bottle_cap": "vtdexmanip.tasks.bottle_cap:BottleCapTask",

@@ -1,7 +1,7 @@
 """The paper's Tables 2-7 (success rate in %, mean and std over 4 seeds, 100 episodes per split), entered
 by hand from the paper's text (VTDexManip, ICLR 2025; `reference/paper.txt`). Numbers only.
 
-Each row names what it measured as a `match` of run properties (see `bench.report.PROPERTY_DEFAULTS`):
+Each row names what it measured as a `match` of run properties (see `bench.cells.PROPERTY_DEFAULTS`):
 task ("mean" = the six-task mean of Table 3), method, camera, tactile threshold / noise / hysteresis /
 mask at training, evaluation overrides (eval_noise, eval_hysteresis, ...) and, where the paper's runs
 differ in something a run folder does not show (the pretraining threshold of Table 5), the grid variant.

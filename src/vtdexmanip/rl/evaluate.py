@@ -88,7 +88,7 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     result = {"run": run_dir, "task": cfg.task, "method": cfg.method, "iteration": int(state["iteration"]),
               "checkpoint": checkpoint or os.path.join(run_dir, "checkpoints", "latest.pt"),
               "episodes_per_object": episodes, "seed": seed, "tactile": (tactile or cfg.tactile).to_dict(),
-              "actions": "sampled" if stochastic else "mean",
+              "actions": "sampled" if stochastic else "mean", "platform": numeric_platform(),
               "splits": {}}
     chosen_names: list[str] = []
     policy = pipeline = None
@@ -121,7 +121,7 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
         per_object = {n: {"success_rate": succ[i] / counts[i], "episodes": int(counts[i]),
                           "mean_progress_max": float(progress[i])} for i, n in enumerate(names)}
         result["splits"][sp] = {"success_rate": float(succ.sum() / counts.sum()), "episodes": int(counts.sum()),
-                                "objects": per_object}
+                                "num_envs": n_env, "objects": per_object}
         if objs:
             result["splits"][sp]["specs"] = list(objs)
         env.close()  # before the next split's env is built: one env alive at a time
@@ -174,6 +174,19 @@ def _beside(path: str) -> str:
     while os.path.exists(candidate):
         candidate, k = f"{stem}-{k}.json", k + 1
     return candidate
+
+
+def numeric_platform() -> dict:
+    """What an evaluation's floating-point results depend on besides the code and the run: the versions of
+    the numeric libraries and the instruction set torch's CPU kernels dispatch to (``AVX2``, ``AVX512``, ...;
+    the env var ``ATEN_CPU_CAPABILITY`` lowers it). A rollout is chaotic, so the last-bit differences between
+    two kernel paths change which episodes succeed: an evaluation repeats bit for bit only where these match."""
+    import platform
+
+    import mujoco
+
+    return {"machine": platform.machine(), "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "torch": torch.__version__, "mujoco": mujoco.__version__, "numpy": np.__version__}
 
 
 class EpisodeTally:

@@ -25,7 +25,8 @@ CHOSEN_OBJECTS = "objects"
 def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_envs: int | None = None,
              seed: int = 12345, checkpoint: str | None = None, tactile: TactileConfig | dict | None = None,
              objects=None, backend: str | None = None, device: str | None = None, stochastic: bool = False,
-             array_backend: str | None = None, nthread: int | None = None, out: str | None = None) -> dict:
+             array_backend: str | None = None, nthread: int | None = None, out: str | None = None,
+             episode_log: bool = False) -> dict:
     """Roll out the mean action until every env has finished its first ceil(`episodes` / envs per object)
     episodes and report, per object, `episodes` of them taken round by round: every env's first episode, then
     every env's second, ... (whatever their lengths: the first episodes to finish would favour short ones). With
@@ -51,6 +52,9 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     files must still have the sha256 recorded at training (else a ValueError names the file).
     Otherwise, and whenever `split` is given, the task's built-in splits: "seen", "unseen" or
     "both" (the default for runs trained on the seen split).
+
+    With `episode_log` each split of the returned dict (not the file) also holds ``episode_log``: per object,
+    its counted episodes in counting order as dicts of round, env, success, length, return and progress_max.
     """
     if split is not None and split not in ("seen", "unseen", "both"):
         raise ValueError(f"split must be seen, unseen or both, got {split!r}")
@@ -91,6 +95,7 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
               "actions": "sampled" if stochastic else "mean", "platform": numeric_platform(),
               "splits": {}}
     chosen_names: list[str] = []
+    logs: dict[str, dict[str, list[dict]]] = {}
     policy = pipeline = None
     for sp, objs in sets.items():
         count = len(objs) if objs else len(task.object_names(sp))
@@ -115,8 +120,9 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
                 if ep is None:
                     continue
                 if isinstance(ep["object"], torch.Tensor):  # torch mode: read when episodes end
-                    ep = {k: ep[k].cpu().numpy() for k in ("ids", "object", "success", "progress_max")}
-                tally.add(ep["ids"], ep["object"], ep["success"], ep["progress_max"])
+                    ep = {k: ep[k].cpu().numpy() for k in ("ids", "object", "success", "progress_max", "length",
+                                                           "return")}
+                tally.add(ep["ids"], ep["object"], ep["success"], ep["progress_max"], ep["length"], ep["return"])
         counts, succ, progress = tally.per_object()
         per_object = {n: {"success_rate": succ[i] / counts[i], "episodes": int(counts[i]),
                           "mean_progress_max": float(progress[i])} for i, n in enumerate(names)}
@@ -124,6 +130,8 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
                                 "num_envs": n_env, "objects": per_object}
         if objs:
             result["splits"][sp]["specs"] = list(objs)
+        if episode_log:
+            logs[sp] = {n: tally.episode_log(i) for i, n in enumerate(names)}
         env.close()  # before the next split's env is built: one env alive at a time
         del env, vec, obs
     tags = [f"{k}={v}" for k, v in sorted((tactile.to_dict() if tactile else {}).items()) if v is not None]
@@ -143,6 +151,8 @@ def evaluate(run_dir: str, split: str | None = None, episodes: int = 100, num_en
     result["file"] = path
     if kept:
         result["kept"] = kept
+    for sp, log in logs.items():
+        result["splits"][sp]["episode_log"] = log
     return result
 
 
@@ -204,20 +214,35 @@ class EpisodeTally:
         self.quota = np.ceil(episodes / per_object[np.arange(num_envs) % num_objects]).astype(int)
         self.done = np.zeros(num_envs, dtype=int)
         self.finished: list[list[tuple[int, int, bool, float]]] = [[] for _ in range(num_objects)]
+        self.length_return: dict[tuple[int, int], tuple[int, float]] = {}  # (round, env) -> episode length, return
 
     @property
     def complete(self) -> bool:
         return bool((self.done >= self.quota).all())
 
-    def add(self, ids, objects, success, progress_max) -> None:
-        for i, obj, ok, pm in zip(np.asarray(ids), objects, success, progress_max):
+    def add(self, ids, objects, success, progress_max, length=None, returns=None) -> None:
+        n = len(np.asarray(ids))
+        length = [None] * n if length is None else length
+        returns = [None] * n if returns is None else returns
+        for i, obj, ok, pm, ln, ret in zip(np.asarray(ids), objects, success, progress_max, length, returns):
             if self.done[i] < self.quota[i]:
                 self.finished[int(obj)].append((int(self.done[i]), int(i), bool(ok), float(pm)))
+                if ln is not None:
+                    self.length_return[(int(self.done[i]), int(i))] = (int(ln), float(ret))
                 self.done[i] += 1
 
     def kept(self) -> list[list[tuple[int, int, bool, float]]]:
         """Per object, its counted episodes as (round, env, success, progress_max)."""
         return [sorted(f)[:self.episodes] for f in self.finished]
+
+    def episode_log(self, obj: int) -> list[dict]:
+        """Object `obj`'s counted episodes in counting order: round, env, success, length, return, progress_max
+        (length and return where `add` was given them)."""
+        log = []
+        for rnd, env, ok, pm in self.kept()[obj]:
+            ln, ret = self.length_return.get((rnd, env), (None, None))
+            log.append({"round": rnd, "env": env, "success": ok, "length": ln, "return": ret, "progress_max": pm})
+        return log
 
     def per_object(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per object: counted episodes, successes among them and their mean per-episode max progress."""

@@ -2,7 +2,7 @@
 
 Each file is evaluated again with the settings it records (episodes per object, reset seed, mean or sampled
 actions, its split or its objects) and the number of envs given here (`--num-envs`, default 50: the published
-folders' READMEs). The evaluation runs on a copy of the folder in a temporary directory, under the same
+folders' READMEs; 0 for `vtdex eval`'s default, which the feasibility controllers' evaluations use). The evaluation runs on a copy of the folder in a temporary directory, under the same
 relative path, so the published folder is read only; its file is then replaced atomically by the new one.
 Every re-recorded file gets an entry in the record (default ``docs/results/rerecorded.json``): the command, the
 old and new success per split, the code's commit and the numeric platform. The record is rewritten after each
@@ -48,7 +48,8 @@ def eval_files(paths: list[str]) -> list[str]:
 def eval_args(rec: dict, num_envs: int) -> list[str]:
     """The `vtdex eval` options that repeat the evaluation recorded in `rec`."""
     splits = set(rec["splits"])
-    args = ["--episodes", str(rec["episodes_per_object"]), "--num-envs", str(num_envs), "--seed", str(rec["seed"])]
+    args = ["--episodes", str(rec["episodes_per_object"])] + (["--num-envs", str(num_envs)] if num_envs else []) \
+        + ["--seed", str(rec["seed"])]
     if splits <= BUILT_IN_SPLITS:
         args += ["--split", "both" if splits == BUILT_IN_SPLITS else splits.pop()]
     elif splits == {"objects"}:
@@ -64,6 +65,19 @@ def eval_args(rec: dict, num_envs: int) -> list[str]:
 
 def rates(rec: dict) -> dict:
     return {sp: res["success_rate"] for sp, res in rec["splits"].items()}
+
+
+def outcome_change(old: dict, new: dict) -> str:
+    """"identical" where every object has the same episodes, success rate and mean maximum progress to the last
+    bit, "same successes" where only a mean progress differs, else "moved"."""
+    def objects(rec, *keys):
+        return {sp: {n: [o[k] for k in keys] for n, o in r["objects"].items()} for sp, r in rec["splits"].items()}
+
+    if objects(old, "episodes", "success_rate", "mean_progress_max") == \
+            objects(new, "episodes", "success_rate", "mean_progress_max"):
+        return "identical"
+    return "same successes" if objects(old, "episodes", "success_rate") == objects(new, "episodes", "success_rate") \
+        else "moved"
 
 
 def commit() -> str:
@@ -95,20 +109,25 @@ def rerecord(rel: str, num_envs: int, python: str) -> dict:
             raise RuntimeError(f"{rel}: the evaluation wrote {os.path.basename(new_path)}, another file")
         atomic_write_json(os.path.join(ROOT, rel), new)
     return {"file": rel, "command": "vtdex eval " + " ".join([run_rel] + args), "old": rates(old),
-            "new": rates(new), "commit": commit(), "platform": new.get("platform"),
+            "new": rates(new), "outcomes": outcome_change(old, new), "commit": commit(),
+            "platform": new.get("platform"),
             "wall_s": round(time.time() - t0, 1)}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("paths", nargs="+", help="eval*.json files or folders holding them, relative to the repository")
-    ap.add_argument("--num-envs", type=int, default=50)
+    ap.add_argument("--num-envs", type=int, default=50,
+                    help="envs per split (0: `vtdex eval`'s default, as `vtdex calibrate` evaluates controllers)")
     ap.add_argument("--record", default="docs/results/rerecorded.json")
     ap.add_argument("--skip-done", action="store_true", help="skip files the record already holds")
     ap.add_argument("--dry-run", action="store_true", help="print the commands only")
     args = ap.parse_args(argv)
     record_path = os.path.join(ROOT, args.record)
-    record = json.load(open(record_path)) if os.path.exists(record_path) else {"evaluations": []}
+    record = json.load(open(record_path)) if os.path.exists(record_path) else {}
+    record = {"about": "published evaluations re-recorded by scripts/rerecord_published.py: each file's command, "
+                       "success per split before and after, whether its outcomes moved, the code and the platform",
+              "evaluations": record.get("evaluations", [])}
     done = {e["file"] for e in record["evaluations"]}
     for rel in eval_files(args.paths):
         if args.skip_done and rel in done:

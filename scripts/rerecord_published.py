@@ -58,8 +58,7 @@ def eval_args(rec: dict, num_envs: int) -> list[str]:
             args += ["--object", str(spec)]
     elif splits != {"train_objects"}:
         raise ValueError(f"unknown splits {sorted(splits)}")
-    if rec.get("actions") == "sampled":
-        args.append("--stochastic")
+    args.append("--stochastic" if rec.get("actions") == "sampled" else "--mean-only")
     return args
 
 
@@ -93,7 +92,9 @@ def rerecord(rel: str, num_envs: int, python: str) -> dict:
     run_rel = os.path.dirname(rel)
     args = eval_args(old, num_envs)
     with tempfile.TemporaryDirectory(prefix="rerecord_") as tmp:
-        shutil.copytree(os.path.join(ROOT, run_rel), os.path.join(tmp, run_rel))
+        # without its evaluation files: the copy's new file is then the evaluation itself, not one written beside
+        shutil.copytree(os.path.join(ROOT, run_rel), os.path.join(tmp, run_rel),
+                        ignore=shutil.ignore_patterns("eval*.json"))
         env = {**os.environ, "PYTHONPATH": os.path.join(ROOT, "src"), "OMP_NUM_THREADS": "1"}
         cmd = [python, "-m", "vtdexmanip.cli", "eval", run_rel] + args
         t0 = time.time()

@@ -252,7 +252,8 @@ class RunConfig:
         """The training env's randomization: the run's `dr`, else the original's noise when it is on."""
         if self.dr is not None:
             return self.dr
-        return dict(ORIGINAL_NOISE) if self.noise_on() else None
+        # the randomizing env wraps the cpu back end only (docs/deviations.md 11)
+        return dict(ORIGINAL_NOISE) if self.noise_on() and self.backend == "cpu" else None
 
     def task_overrides(self) -> dict:
         """The task config overrides the run's env is built with: `task_set`, on top of `PROTOCOL1_TASK_SET` for

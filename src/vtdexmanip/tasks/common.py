@@ -95,8 +95,6 @@ def shift_new_bodies(spec: mujoco.MjSpec, before: set[str], shift, stand_body: s
     `stand_body` (a static body among them whose origin stands on the table) a raised object gets a stand:
     a cylinder of `stand_radius` from the table to the body's origin, visual only; it is an invisible slot
     when the object is not raised, so that every object of a task keeps one model layout."""
-    from ..sim import scene
-
     shift = np.asarray(shift, dtype=float)
     for body in spec.worldbody.bodies:
         if body.name not in before:
@@ -110,9 +108,8 @@ def shift_new_bodies(spec: mujoco.MjSpec, before: set[str], shift, stand_body: s
     if shift[2] > 1e-4:
         geom.size = [stand_radius, shift[2] / 2, 0]
         geom.pos = [0, 0, -shift[2] / 2]
-    else:
+    else:  # transparent, in the same geom group (a group of its own would split the Warp back end's batches)
         geom.rgba = [0, 0, 0, 0]
-        geom.group = scene.HIDDEN_GROUP
 
 
 def top_level_bodies(spec: mujoco.MjSpec) -> set[str]:

@@ -399,6 +399,7 @@ def _remove_if_empty(folders: list[str]) -> bool:
 def _check_user_objects(config: RunConfig) -> None:
     """Read and check every user object file of a new run (mesh, fragment, URDF, bottle), as its env will."""
     from ..sim.user_objects import is_user_object_spec
+    from ..tasks.registry import make_task
 
     specs = [o for o in config.objects or () if is_user_object_spec(o)]
     if specs:
